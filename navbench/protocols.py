@@ -1,0 +1,273 @@
+"""The interfaces plugins implement, and the batched data records that flow between them.
+
+Everything is batch-first (see :mod:`navbench`): ``N`` below is the number of Monte Carlo runs stepped together.
+The core never imports a plugin; it only talks to these protocols.
+
+Block-sparse matrices
+    Error-state matrices are handed over as *blocks* keyed by state-block names, never as dense arrays, so the filter
+    can skip the zeros (the strapdown F has 5 non-zero 3x3 blocks out of 25). ``BlockDict`` maps
+    ``(row_block, col_block)`` to an array of shape ``(N, r, c)`` or ``(r, c)`` (broadcast over runs); a missing key
+    is a zero block. Measurement Jacobians are ``{state_block: (N, m, size)}``; noise-input matrices are
+    ``{(state_block, noise_name): (N, size, s)}`` with a diagonal power spectral density ``{noise_name: (N, s) | (s,)}``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields, replace
+from typing import Any, Mapping, Protocol, runtime_checkable
+
+import numpy as np
+
+BlockDict = dict[tuple[str, str], np.ndarray]
+
+#: The INS error-state blocks every navigation system has, in order (paper eq. 3): δp, δv, δλ, δb_a, δb_ω.
+BASE_ERROR_BLOCKS: tuple[tuple[str, int], ...] = (
+    ("pos", 3),  # δp = p̂ − p, e frame, m
+    ("vel", 3),  # δv = v̂ − v, e frame, m/s
+    ("att", 3),  # δλ with R̃(δλ) = R̂ Rᵀ, e frame, rad
+    ("bias_acc", 3),  # δb_a = b̂_a − b_a, b frame, m/s²
+    ("bias_gyro", 3),  # δb_ω = b̂_ω − b_ω, b frame, rad/s
+)
+
+
+@dataclass(frozen=True)
+class ErrorLayout:
+    """Ordered named blocks of the error state; the base INS blocks first, then extras declared by aiding sources."""
+
+    blocks: tuple[tuple[str, int], ...] = BASE_ERROR_BLOCKS
+
+    def __post_init__(self) -> None:
+        names = [name for name, _ in self.blocks]
+        if len(set(names)) != len(names):
+            raise ValueError(f"duplicate error-state block names in {names}")
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(name for name, _ in self.blocks)
+
+    @property
+    def size(self) -> int:
+        return sum(size for _, size in self.blocks)
+
+    def slice(self, name: str) -> slice:
+        start = 0
+        for block, size in self.blocks:
+            if block == name:
+                return slice(start, start + size)
+            start += size
+        raise KeyError(f"no error-state block {name!r}; the layout has {list(self.names)}")
+
+    def extended(self, extra: tuple[tuple[str, int], ...]) -> "ErrorLayout":
+        return ErrorLayout(self.blocks + tuple(extra))
+
+
+@dataclass
+class NavState:
+    """The INS solution of ``N`` runs (estimates, not truth).
+
+    pos_e (N, 3) m · vel_e (N, 3) m/s · mat_eb (N, 3, 3) · bias_acc_b (N, 3) m/s² · bias_gyro_b (N, 3) rad/s
+    """
+
+    pos_e: np.ndarray
+    vel_e: np.ndarray
+    mat_eb: np.ndarray
+    bias_acc_b: np.ndarray
+    bias_gyro_b: np.ndarray
+
+    @property
+    def n_runs(self) -> int:
+        return self.pos_e.shape[0]
+
+    def copy(self) -> "NavState":
+        return replace(self, **{f.name: getattr(self, f.name).copy() for f in fields(self)})
+
+    def take(self, runs: np.ndarray) -> "NavState":
+        """The sub-batch of the given run positions (index or boolean mask)."""
+        return replace(self, **{f.name: getattr(self, f.name)[runs] for f in fields(self)})
+
+
+@dataclass
+class Truth:
+    """The truth trajectory of one scenario, shared by every run and strategy (no run axis).
+
+    Samples are on the high-speed grid ``time_s`` (T,) = 0, dt, 2dt, ... (dt = 1/imu rate).
+    pos_e, vel_e (T, 3) · vel_b (T, 3) body velocity over ground · mat_eb (T, 3, 3) · omega_b (T, 3) rad/s ·
+    acc_b (T, 3) = d(vel_b)/dt · specific_force_b (T, 3) m/s² (what an ideal accelerometer reads) ·
+    fctrl (T, 5) actuator state [δbc, δsc, δd, δr, n] (rad, rad, rad, rad, rad/s) · current_e (T, 3) m/s.
+    dtheta_b, dvel_b (T - 1, 3): exact IMU increments ∫ω dt and ∫f dt over each interval [t_k, t_k+1].
+    ``attrs`` holds provenance (plant id, parameters hash, integrator rate).
+    """
+
+    time_s: np.ndarray
+    pos_e: np.ndarray
+    vel_e: np.ndarray
+    vel_b: np.ndarray
+    mat_eb: np.ndarray
+    omega_b: np.ndarray
+    acc_b: np.ndarray
+    specific_force_b: np.ndarray
+    fctrl: np.ndarray
+    current_e: np.ndarray
+    dtheta_b: np.ndarray
+    dvel_b: np.ndarray
+    attrs: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class SensorData:
+    """One sensor stream for ``N`` runs.
+
+    time_s (T_s,) sample times · values: named arrays ``(N, T_s, ...)`` · valid (N, T_s) bool (False in outages or
+    for dropped samples) · truth: optional named arrays of the error sources (biases) for consistency checks.
+    """
+
+    time_s: np.ndarray
+    values: dict[str, np.ndarray]
+    valid: np.ndarray
+    truth: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+@dataclass
+class ImuStep:
+    """What the propagator saw over one moderate-speed interval, handed to aiding sources.
+
+    dtheta_b, dvel_b (N, K, 3) raw increments (bias *not* removed) · omega_b (N, 3) mean bias-compensated rate ·
+    specific_force_b (N, 3) mean bias-compensated specific force · dt (s) moderate-speed interval.
+    """
+
+    dtheta_b: np.ndarray
+    dvel_b: np.ndarray
+    omega_b: np.ndarray
+    specific_force_b: np.ndarray
+    dt: float
+
+
+@dataclass
+class ErrorModel:
+    """Continuous-time linear error dynamics ``δẋ = F δx + G w``, ``E[w wᵀ] = diag(psd) δ(t − s)`` (block form)."""
+
+    F: BlockDict
+    G: BlockDict
+    psd: dict[str, np.ndarray]
+
+
+@dataclass
+class AidingResult:
+    """One aiding source's contribution at one filter step, for ``N`` runs and ``m`` residual rows.
+
+    z (N, m) residual (measured − predicted, so that ``z ≈ H δx + v``) · H {block: (N, m, size)} · R (N, m, m) ·
+    cross_cov {block: (N, size, m)}: ``M = E[w_{k-1} v_kᵀ]`` between the process noise of the interval that ended
+    at this step and this residual's noise (paper Remark 1; empty when uncorrelated) · valid (N,) bool: runs with
+    no usable measurement are skipped, never fed NaN.
+    """
+
+    z: np.ndarray
+    H: dict[str, np.ndarray]
+    R: np.ndarray
+    valid: np.ndarray
+    cross_cov: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+@dataclass
+class StepContext:
+    """Everything an aiding source may read at filter step ``k`` (after the INS propagated to ``time_s``)."""
+
+    k: int
+    time_s: float
+    nav: NavState
+    imu: ImuStep
+    sensors: Mapping[str, SensorData]
+    layout: ErrorLayout
+
+
+@runtime_checkable
+class Plant(Protocol):
+    """Vehicle dynamics ``q̇ = f(q, R, f_ctrl; Θ)`` (paper eqs. 10–13), batched over runs' parameter sets.
+
+    ``vel_b`` is the water-relative body velocity (eq. 21); every argument has a leading run axis ``N`` that matches
+    the plant's parameter batch (or broadcasts against it).
+    """
+
+    def accelerations(
+        self, vel_b: np.ndarray, omega_b: np.ndarray, mat_eb: np.ndarray, fctrl: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``(f_v, f_ω)``: d(vel_b)/dt (N, 3) m/s² and d(omega_b)/dt (N, 3) rad/s², eqs. (12)–(13)."""
+        ...
+
+
+@runtime_checkable
+class Sensor(Protocol):
+    """Turns the shared truth into noisy measurements, each run from its own random streams."""
+
+    name: str
+
+    def measure(self, truth: Truth, streams: "RunStreams") -> SensorData:  # noqa: F821 (navbench.rng.RunStreams)
+        """Measurements for every run in ``streams`` (N runs), arrays ``(N, T_s, ...)``."""
+        ...
+
+
+@runtime_checkable
+class Propagator(Protocol):
+    """A strapdown INS: advances the nav state over one moderate-speed interval and gives its error model."""
+
+    dt_high: float  #: s, high-speed (IMU increment) interval
+    steps_per_update: int  #: high-speed intervals per moderate-speed step (filter step)
+
+    def propagate(self, nav: NavState, dtheta_b: np.ndarray, dvel_b: np.ndarray) -> tuple[NavState, ImuStep]:
+        """Advance ``nav`` by ``K = steps_per_update`` raw IMU increments ``(N, K, 3)``; biases are removed inside."""
+        ...
+
+    def error_model(self, nav: NavState, imu: ImuStep) -> ErrorModel:
+        """Eq. (3) about the current estimate, over the base blocks of :data:`BASE_ERROR_BLOCKS`."""
+        ...
+
+
+@runtime_checkable
+class AidingSource(Protocol):
+    """An aiding measurement (or embedded model) that contributes residuals, and optionally extra error states."""
+
+    name: str
+    #: Extra error-state blocks this source adds (e.g. ``(("omega", 3),)`` for the embedded vehicle dynamics).
+    extra_states: tuple[tuple[str, int], ...]
+
+    def residual(self, ctx: StepContext) -> AidingResult | None:
+        """The residual at step ``ctx.k``, or ``None`` when this source has no sample at this step for any run."""
+        ...
+
+
+@dataclass
+class RunSetup:
+    """What a component factory receives when a cell's batch of runs is composed (never inside the time loop).
+
+    n_runs · streams: the batch's per-run random streams (:class:`navbench.rng.RunStreams`) · scenario: the validated
+    scenario mapping · registry: to build other components (the VD source builds the run's perturbed plant) ·
+    propagator: the batch's INS.
+    """
+
+    n_runs: int
+    streams: Any
+    scenario: Mapping[str, Any]
+    registry: Any
+    propagator: Any = None
+
+
+@runtime_checkable
+class StatefulAidingSource(AidingSource, Protocol):
+    """An aiding source that carries its own estimate of extra error states (``extra_states`` non-empty).
+
+    The core calls, per filter step: ``propagate`` (after the INS, before the covariance prediction), then
+    ``residual``, then ``correct`` with this source's slice of the error estimate (direct feedback, then reset).
+    """
+
+    def initial_covariance(self, nav: NavState) -> dict[str, np.ndarray]:
+        """``{extra_block: (N, size, size)}`` initial error covariance of each extra block."""
+        ...
+
+    def propagate(self, ctx: StepContext) -> ErrorModel:
+        """Advance this source's own estimates over the step just taken; return the error-dynamics rows of its extra
+        blocks (``F`` keys ``(extra_block, any_block)``, ``G`` keys ``(extra_block, noise)``, their ``psd``)."""
+        ...
+
+    def correct(self, dx: dict[str, np.ndarray], ctx: StepContext) -> None:
+        """Apply the filter's estimate ``{extra_block: (N, size)}`` to this source's estimates (estimate − error)."""
+        ...

@@ -1,0 +1,131 @@
+"""Batched SO(3) helpers. Every function broadcasts over leading axes: vectors are ``(..., 3)``, matrices ``(..., 3, 3)``.
+
+Rotation vectors ``xi`` map to matrices by paper eq. (7) (Rodrigues):
+``R(xi) = I + sin|xi|/|xi| [xi×] + (1 − cos|xi|)/|xi|² [xi×]²``; small angles use Taylor series so the functions are
+smooth and exact to machine precision at and near zero. Euler angles are (roll, pitch, yaw), ZYX order, with
+``mat_eb = Rz(yaw) @ Ry(pitch) @ Rx(roll)`` — scipy's ``Rotation.from_euler("ZYX", [yaw, pitch, roll])``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# Below this angle (rad) the Rodrigues coefficients switch to their Taylor series. At 1e-4 the series truncation
+# (θ^6 terms) is below 1e-25, and the closed form is still accurate to ~1e-8 relative there, so either is exact in
+# float64 at the switch point.
+_SMALL_ANGLE = 1e-4
+
+
+def skew(vec: np.ndarray) -> np.ndarray:
+    """Cross-product matrix ``[v×]`` such that ``skew(v) @ u == cross(v, u)``. ``(..., 3) -> (..., 3, 3)``."""
+    vec = np.asarray(vec, dtype=float)
+    out = np.zeros(vec.shape + (3,), dtype=vec.dtype)
+    x, y, z = vec[..., 0], vec[..., 1], vec[..., 2]
+    out[..., 0, 1], out[..., 0, 2] = -z, y
+    out[..., 1, 0], out[..., 1, 2] = z, -x
+    out[..., 2, 0], out[..., 2, 1] = -y, x
+    return out
+
+
+def _rodrigues_coefficients(theta_sq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``a = sin θ / θ`` and ``b = (1 − cos θ) / θ²`` from ``θ²``, series-safe near zero."""
+    theta = np.sqrt(theta_sq)
+    small = theta < _SMALL_ANGLE
+    safe = np.where(small, 1.0, theta)
+    a = np.where(small, 1.0 - theta_sq / 6.0 + theta_sq**2 / 120.0, np.sin(safe) / safe)
+    b = np.where(small, 0.5 - theta_sq / 24.0 + theta_sq**2 / 720.0, (1.0 - np.cos(safe)) / safe**2)
+    return a, b
+
+
+def exp_so3(rotvec: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a rotation vector, paper eq. (7). ``(..., 3) -> (..., 3, 3)``."""
+    rotvec = np.asarray(rotvec, dtype=float)
+    theta_sq = np.einsum("...i,...i->...", rotvec, rotvec)
+    a, b = _rodrigues_coefficients(theta_sq)
+    k = skew(rotvec)
+    return np.eye(3) + a[..., None, None] * k + b[..., None, None] * (k @ k)
+
+
+def log_so3(mat: np.ndarray) -> np.ndarray:
+    """Rotation vector of a rotation matrix (inverse of :func:`exp_so3`), angle in ``[0, π]``. ``(..., 3, 3) -> (..., 3)``.
+
+    Uses the antisymmetric part away from π and the symmetric part near π, where the antisymmetric part vanishes.
+    """
+    mat = np.asarray(mat, dtype=float)
+    trace = np.trace(mat, axis1=-2, axis2=-1)
+    cos_theta = np.clip(0.5 * (trace - 1.0), -1.0, 1.0)
+    theta = np.arccos(cos_theta)
+    vee = 0.5 * np.stack(
+        [mat[..., 2, 1] - mat[..., 1, 2], mat[..., 0, 2] - mat[..., 2, 0], mat[..., 1, 0] - mat[..., 0, 1]], axis=-1
+    )  # = sin θ · axis
+    small = theta < _SMALL_ANGLE
+    sin_theta = np.sin(theta)
+    # Away from π: axis·θ = vee · θ / sin θ (θ/sin θ → 1 + θ²/6 for small θ).
+    scale = np.where(small, 1.0 + theta**2 / 6.0, theta / np.where(small, 1.0, sin_theta))
+    rotvec = vee * scale[..., None]
+    near_pi = theta > np.pi - 1e-3
+    if np.any(near_pi):
+        # R = I + (1 − cos θ) [n×]² = cos θ I + (1 − cos θ) n nᵀ  (sin θ ≈ 0): take n from the largest diagonal entry.
+        sym = (mat[near_pi] + np.swapaxes(mat[near_pi], -1, -2)) / 2.0
+        nn = (sym - cos_theta[near_pi][..., None, None] * np.eye(3)) / (1.0 - cos_theta[near_pi])[..., None, None]
+        idx = np.argmax(np.diagonal(nn, axis1=-2, axis2=-1), axis=-1)
+        col = np.take_along_axis(nn, idx[..., None, None].repeat(3, axis=-1), axis=-2)[..., 0, :]
+        axis = col / np.linalg.norm(col, axis=-1, keepdims=True)
+        # Choose the sign consistent with the (small) antisymmetric part.
+        sign = np.where(np.einsum("...i,...i->...", axis, vee[near_pi]) < 0.0, -1.0, 1.0)
+        rotvec[near_pi] = axis * (sign * theta[near_pi])[..., None]
+    return rotvec
+
+
+def orthonormalize(mat: np.ndarray) -> np.ndarray:
+    """Nearest rotation matrix (polar decomposition) of a nearly orthonormal ``(..., 3, 3)`` matrix.
+
+    One Newton–Schulz step ``R (3I − RᵀR) / 2`` squares the orthogonality error, which is what a strapdown
+    mechanisation needs after each closed-form update (errors ~1e-15 stay ~1e-15). For a far-from-orthonormal input
+    it falls back to the SVD.
+    """
+    mat = np.asarray(mat, dtype=float)
+    gram = np.swapaxes(mat, -1, -2) @ mat
+    err = np.max(np.abs(gram - np.eye(3)))
+    if err < 1e-3:
+        return 0.5 * mat @ (3.0 * np.eye(3) - gram)
+    u, _, vt = np.linalg.svd(mat)
+    det = np.linalg.det(u @ vt)
+    u[..., :, 2] *= np.sign(det)[..., None]
+    return u @ vt
+
+
+def euler_from_mat(mat_eb: np.ndarray) -> np.ndarray:
+    """(roll, pitch, yaw) in rad of ``mat_eb = Rz(yaw) Ry(pitch) Rx(roll)``. ``(..., 3, 3) -> (..., 3)``.
+
+    Yaw and roll in ``(−π, π]``, pitch in ``[−π/2, π/2]``.
+    """
+    mat_eb = np.asarray(mat_eb, dtype=float)
+    roll = np.arctan2(mat_eb[..., 2, 1], mat_eb[..., 2, 2])
+    pitch = -np.arcsin(np.clip(mat_eb[..., 2, 0], -1.0, 1.0))
+    yaw = np.arctan2(mat_eb[..., 1, 0], mat_eb[..., 0, 0])
+    return np.stack([roll, pitch, yaw], axis=-1)
+
+
+def mat_from_euler(euler: np.ndarray) -> np.ndarray:
+    """``mat_eb = Rz(yaw) Ry(pitch) Rx(roll)`` from (roll, pitch, yaw) in rad. ``(..., 3) -> (..., 3, 3)``."""
+    euler = np.asarray(euler, dtype=float)
+    cr, sr = np.cos(euler[..., 0]), np.sin(euler[..., 0])
+    cp, sp = np.cos(euler[..., 1]), np.sin(euler[..., 1])
+    cy, sy = np.cos(euler[..., 2]), np.sin(euler[..., 2])
+    out = np.empty(euler.shape[:-1] + (3, 3))
+    out[..., 0, 0] = cy * cp
+    out[..., 0, 1] = cy * sp * sr - sy * cr
+    out[..., 0, 2] = cy * sp * cr + sy * sr
+    out[..., 1, 0] = sy * cp
+    out[..., 1, 1] = sy * sp * sr + cy * cr
+    out[..., 1, 2] = sy * sp * cr - cy * sr
+    out[..., 2, 0] = -sp
+    out[..., 2, 1] = cp * sr
+    out[..., 2, 2] = cp * cr
+    return out
+
+
+def angle_wrap(angle: np.ndarray) -> np.ndarray:
+    """Wrap angles (rad) to ``(−π, π]``."""
+    return np.pi - np.mod(np.pi - np.asarray(angle, dtype=float), 2.0 * np.pi)
