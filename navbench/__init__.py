@@ -30,3 +30,7 @@ Quaternions, where they appear, say their scalar position (scipy's convention: s
 """
 
 __version__ = "0.1.0"
+
+from navbench.hookspecs import hookimpl  # noqa: E402  (the marker plugins decorate their hooks with)
+
+__all__ = ["__version__", "hookimpl"]

@@ -49,17 +49,18 @@ def exp_so3(rotvec: np.ndarray) -> np.ndarray:
 def log_so3(mat: np.ndarray) -> np.ndarray:
     """Rotation vector of a rotation matrix (inverse of :func:`exp_so3`), angle in ``[0, π]``. ``(..., 3, 3) -> (..., 3)``.
 
-    Uses the antisymmetric part away from π and the symmetric part near π, where the antisymmetric part vanishes.
+    Uses the antisymmetric part (angle by atan2) away from π and the symmetric part near π, where the antisymmetric part vanishes.
     """
     mat = np.asarray(mat, dtype=float)
     trace = np.trace(mat, axis1=-2, axis2=-1)
     cos_theta = np.clip(0.5 * (trace - 1.0), -1.0, 1.0)
-    theta = np.arccos(cos_theta)
     vee = 0.5 * np.stack(
         [mat[..., 2, 1] - mat[..., 1, 2], mat[..., 0, 2] - mat[..., 2, 0], mat[..., 1, 0] - mat[..., 0, 1]], axis=-1
     )  # = sin θ · axis
+    sin_theta = np.linalg.norm(vee, axis=-1)
+    # atan2 is well conditioned at every angle, unlike arccos near 0 and π.
+    theta = np.arctan2(sin_theta, cos_theta)
     small = theta < _SMALL_ANGLE
-    sin_theta = np.sin(theta)
     # Away from π: axis·θ = vee · θ / sin θ (θ/sin θ → 1 + θ²/6 for small θ).
     scale = np.where(small, 1.0 + theta**2 / 6.0, theta / np.where(small, 1.0, sin_theta))
     rotvec = vee * scale[..., None]

@@ -1,0 +1,129 @@
+"""The scenario: what is simulated (truth, sensors, initial errors), validated and resolved with defaults.
+
+A scenario file is TOML with these tables (``benchmarks/morgado2014.toml`` is the paper's)::
+
+    [scenario]            name, description, duration_s, imu_rate_hz, filter_rate_hz
+    [truth]               plant (component id), integrator_rate_hz
+    [truth.mission]       the plant plugin's mission parameters (checked against its Mission factory)
+    [truth.current]       speed_mps, from_deg, start_s, end_s   (horizontal, irrotational; "from" direction, NED)
+    [initial_error]       pos_sd_m, vel_sd_mps, att_sd_deg      (paper Table III, 1σ per axis)
+    [sensors.<id>]        one table per sensor component, keys = its factory's keyword parameters
+    [matrix]              optional: what ``navbench matrix`` runs (see :mod:`navbench.matrix`)
+
+:func:`load_scenario` returns a :class:`Scenario` whose ``data`` is the fully resolved mapping (every default filled
+in), and whose ``key`` is its content hash: the truth cache and every per-run random stream are keyed by it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+from navbench.config import Field, check_factory_table, check_table, check_value, content_hash, load_toml
+from navbench.errors import ConfigError
+
+SCENARIO_FIELDS = {
+    "name": Field(str, "unnamed"),
+    "description": Field(str, ""),
+    "duration_s": Field(float, 200.0, minimum=0.0, exclusive_minimum=True, maximum=1e5),
+    "imu_rate_hz": Field(float, 100.0, minimum=1.0, maximum=10000.0),
+    "filter_rate_hz": Field(float, 50.0, minimum=0.1, maximum=10000.0),
+}
+TRUTH_FIELDS = {
+    "plant": Field(str, "infante"),
+    "integrator_rate_hz": Field(float, 400.0, minimum=100.0, maximum=100000.0),
+    "mission": Field(dict, {}),
+    "current": Field(dict, {}),
+}
+CURRENT_FIELDS = {
+    "speed_mps": Field(float, 0.0, minimum=0.0, maximum=5.0),
+    "from_deg": Field(float, 0.0, minimum=-360.0, maximum=360.0),
+    "start_s": Field(float, 0.0, minimum=0.0),
+    "end_s": Field(float, 0.0, minimum=0.0),
+}
+INITIAL_ERROR_FIELDS = {
+    "pos_sd_m": Field(float, 5.0, minimum=0.0, maximum=1e4),
+    "vel_sd_mps": Field(float, 0.5, minimum=0.0, maximum=100.0),
+    "att_sd_deg": Field(float, 1.0, minimum=0.0, maximum=90.0),
+}
+TOP_LEVEL = ("scenario", "truth", "initial_error", "sensors", "matrix", "strategies")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario. ``data``: the resolved mapping; ``key``: its content hash; ``source``: file path."""
+
+    data: Mapping[str, Any]
+    key: str
+    source: str = ""
+
+    @property
+    def name(self) -> str:
+        return self.data["scenario"]["name"]
+
+    @property
+    def duration_s(self) -> float:
+        return self.data["scenario"]["duration_s"]
+
+
+def resolve_scenario(raw: Mapping[str, Any], registry, source: str = "") -> Scenario:
+    """Validate a raw scenario mapping against the schema and the registered components' parameters."""
+    unknown = sorted(set(raw) - set(TOP_LEVEL))
+    if unknown:
+        raise ConfigError(f"unknown table [{unknown[0]}]; allowed top-level tables: {', '.join(TOP_LEVEL)}")
+    scenario = check_table("scenario", raw.get("scenario", {}), SCENARIO_FIELDS)
+    ratio = scenario["imu_rate_hz"] / scenario["filter_rate_hz"]
+    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+        raise ConfigError(
+            f"scenario.filter_rate_hz = {scenario['filter_rate_hz']!r}: must divide scenario.imu_rate_hz "
+            f"({scenario['imu_rate_hz']!r}) into a whole number of IMU intervals"
+        )
+    duration = scenario["duration_s"]
+
+    truth = check_table("truth", raw.get("truth", {}), TRUTH_FIELDS)
+    plant = registry.get("plant", truth["plant"]) if registry is not None else None
+    mission_factory = getattr(plant.obj, "mission_factory", None) if plant is not None else None
+    if mission_factory is not None:
+        truth["mission"] = check_factory_table("truth.mission", truth["mission"], mission_factory)
+    current = check_table("truth.current", truth["current"], CURRENT_FIELDS)
+    if current["speed_mps"] > 0.0 and not (0.0 <= current["start_s"] < current["end_s"] <= duration):
+        raise ConfigError(
+            f"truth.current window = [{current['start_s']}, {current['end_s']}]: need 0 <= start_s < end_s <= "
+            f"scenario.duration_s ({duration})"
+        )
+    truth["current"] = current
+    check_value("truth.integrator_rate_hz", truth["integrator_rate_hz"], TRUTH_FIELDS["integrator_rate_hz"])
+    ratio = truth["integrator_rate_hz"] / scenario["imu_rate_hz"]
+    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+        raise ConfigError(
+            f"truth.integrator_rate_hz = {truth['integrator_rate_hz']!r}: must be a whole multiple of "
+            f"scenario.imu_rate_hz ({scenario['imu_rate_hz']!r})"
+        )
+
+    initial_error = check_table("initial_error", raw.get("initial_error", {}), INITIAL_ERROR_FIELDS)
+
+    sensors_raw = raw.get("sensors", {})
+    if not isinstance(sensors_raw, Mapping):
+        raise ConfigError(f"sensors = {sensors_raw!r}: expected a table of [sensors.<id>] tables")
+    sensors = {}
+    for sensor_id, table in sensors_raw.items():
+        factory = registry.get("sensor", sensor_id).obj if registry is not None else None
+        sensors[sensor_id] = (
+            check_factory_table(f"sensors.{sensor_id}", table, factory) if factory is not None else dict(table)
+        )
+        if "outages_s" in sensors[sensor_id]:
+            from navbench.config import check_windows
+
+            sensors[sensor_id]["outages_s"] = check_windows(
+                f"sensors.{sensor_id}.outages_s", sensors[sensor_id]["outages_s"], 0.0, duration
+            )
+
+    data = {"scenario": scenario, "truth": truth, "initial_error": initial_error, "sensors": sensors}
+    return Scenario(data=data, key=content_hash(data), source=source)
+
+
+def load_scenario(path: str | Path, registry) -> tuple[Scenario, dict[str, Any]]:
+    """Load and validate a scenario file; returns the scenario and the raw mapping (for the matrix tables)."""
+    raw = load_toml(path)
+    return resolve_scenario(raw, registry, source=str(path)), raw

@@ -1,0 +1,77 @@
+"""Batched SO(3) helpers against scipy's Rotation (an independent implementation)."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from navbench import so3
+
+RNG = np.random.default_rng(20140101)
+
+
+def random_rotvecs(n, max_angle=np.pi):
+    axes = RNG.normal(size=(n, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    return axes * RNG.uniform(0.0, max_angle, size=(n, 1))
+
+
+def test_skew_is_cross_product():
+    a, b = RNG.normal(size=(2, 50, 3))
+    np.testing.assert_allclose(np.einsum("nij,nj->ni", so3.skew(a), b), np.cross(a, b), rtol=0, atol=1e-15)
+
+
+@pytest.mark.parametrize("max_angle", [np.pi - 1e-6, 1e-3, 1e-6, 1e-9])
+def test_exp_matches_scipy_including_small_angles(max_angle):
+    rotvec = random_rotvecs(200, max_angle)
+    # 1e-14: a few ulps of entries of magnitude <= 1; both sides are correctly rounded closed forms or series.
+    np.testing.assert_allclose(so3.exp_so3(rotvec), Rotation.from_rotvec(rotvec).as_matrix(), rtol=0, atol=1e-14)
+
+
+def test_exp_of_zero_is_identity_and_broadcasts():
+    assert np.array_equal(so3.exp_so3(np.zeros(3)), np.eye(3))
+    assert so3.exp_so3(np.zeros((4, 5, 3))).shape == (4, 5, 3, 3)
+
+
+@pytest.mark.parametrize("max_angle", [np.pi - 1e-2, 1e-5])
+def test_log_inverts_exp(max_angle):
+    rotvec = random_rotvecs(200, max_angle)
+    # Near zero the log is exact to ~1e-16 absolute; elsewhere arccos-based angle loses up to ~1e-8 relative only
+    # when sin θ ≈ 0, which these angles avoid, so 1e-12 is generous and still fails on any formula error.
+    np.testing.assert_allclose(so3.log_so3(so3.exp_so3(rotvec)), rotvec, rtol=0, atol=1e-12)
+
+
+def test_log_near_pi_matches_scipy_up_to_sign():
+    rotvec = random_rotvecs(100, 1.0) / np.linalg.norm(random_rotvecs(100, 1.0), axis=1, keepdims=True)
+    rotvec = rotvec / np.linalg.norm(rotvec, axis=1, keepdims=True) * (np.pi - 1e-5)
+    mats = Rotation.from_rotvec(rotvec).as_matrix()
+    out = so3.log_so3(mats)
+    # At θ → π the vector is defined up to sign; exp of the result must reproduce the matrix (θ near π: the axis is
+    # recovered from the symmetric part, accurate to ~sqrt(eps)·, hence 1e-7).
+    np.testing.assert_allclose(so3.exp_so3(out), mats, atol=1e-7)
+    np.testing.assert_allclose(np.linalg.norm(out, axis=1), np.pi - 1e-5, atol=1e-7)
+
+
+def test_orthonormalize_projects_onto_so3():
+    mats = Rotation.from_rotvec(random_rotvecs(100)).as_matrix()
+    noisy = mats + 1e-6 * RNG.normal(size=mats.shape)
+    out = so3.orthonormalize(noisy)
+    gram = np.swapaxes(out, 1, 2) @ out
+    # The noise makes an orthogonality error e ≲ 1e-5; one Newton–Schulz step leaves O(e²) ≈ 1e-10.
+    assert np.max(np.abs(gram - np.eye(3))) < 1e-9
+    assert np.max(np.abs(out - mats)) < 1e-5  # stays at the nearest rotation, within the noise size
+    far = mats * 1.5  # far from orthonormal: SVD path
+    np.testing.assert_allclose(so3.orthonormalize(far), mats, atol=1e-12)
+
+
+def test_euler_round_trip_and_scipy_convention():
+    euler = np.column_stack(
+        [RNG.uniform(-np.pi, np.pi, 300), RNG.uniform(-1.5, 1.5, 300), RNG.uniform(-np.pi, np.pi, 300)]
+    )
+    mats = so3.mat_from_euler(euler)
+    expected = Rotation.from_euler("ZYX", euler[:, ::-1]).as_matrix()
+    np.testing.assert_allclose(mats, expected, atol=1e-14)
+    np.testing.assert_allclose(so3.euler_from_mat(mats), euler, atol=1e-12)
+
+
+def test_angle_wrap():
+    np.testing.assert_allclose(so3.angle_wrap(np.array([3 * np.pi, -3 * np.pi / 2, 0.1])), [np.pi, np.pi / 2, 0.1])
