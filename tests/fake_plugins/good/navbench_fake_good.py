@@ -1,0 +1,18 @@
+"""A well-behaved third-party plugin, installed as distribution navbench-fake-good 1.2.3."""
+
+from navbench import hookimpl
+
+
+class FakePlant:
+    """Fake plant that does nothing (plugin-loading tests)."""
+
+
+def fake_depth(**params):
+    """Fake depth sensor factory (plugin-loading tests)."""
+    return params
+
+
+@hookimpl
+def navbench_register(registry):
+    registry.add("plant", "fake-plant", FakePlant)
+    registry.add("sensor", "fake-depth", fake_depth, description="explicit description wins over the docstring")
