@@ -126,6 +126,13 @@ class SensorData:
     valid: np.ndarray
     truth: dict[str, np.ndarray] = field(default_factory=dict)
 
+    def sample_at(self, time_s: float, tol_s: float = 1e-6) -> int | None:
+        """Index of the sample taken at ``time_s`` (within ``tol_s``), or ``None`` when there is none."""
+        i = int(np.searchsorted(self.time_s, time_s - tol_s))
+        if i < len(self.time_s) and abs(self.time_s[i] - time_s) <= tol_s:
+            return i
+        return None
+
 
 @dataclass
 class ImuStep:
@@ -158,7 +165,8 @@ class AidingResult:
     z (N, m) residual (measured − predicted, so that ``z ≈ H δx + v``) · H {block: (N, m, size)} · R (N, m, m) ·
     cross_cov {block: (N, size, m)}: ``M = E[w_{k-1} v_kᵀ]`` between the process noise of the interval that ended
     at this step and this residual's noise (paper Remark 1; empty when uncorrelated) · valid (N,) bool: runs with
-    no usable measurement are skipped, never fed NaN.
+    no usable measurement are skipped, never fed NaN · gate: NIS threshold above which a run's residual is rejected
+    (``inf``: no gating).
     """
 
     z: np.ndarray
@@ -166,6 +174,7 @@ class AidingResult:
     R: np.ndarray
     valid: np.ndarray
     cross_cov: dict[str, np.ndarray] = field(default_factory=dict)
+    gate: float = float("inf")
 
 
 @dataclass
@@ -259,8 +268,8 @@ class StatefulAidingSource(AidingSource, Protocol):
     ``residual``, then ``correct`` with this source's slice of the error estimate (direct feedback, then reset).
     """
 
-    def initial_covariance(self, nav: NavState) -> dict[str, np.ndarray]:
-        """``{extra_block: (N, size, size)}`` initial error covariance of each extra block."""
+    def initial_covariance(self, nav: NavState) -> dict[tuple[str, str], np.ndarray]:
+        """Initial error covariance blocks ``{(extra_block, any_block): (N, a, b)}`` (the transpose block is implied)."""
         ...
 
     def propagate(self, ctx: StepContext) -> ErrorModel:
@@ -270,4 +279,8 @@ class StatefulAidingSource(AidingSource, Protocol):
 
     def correct(self, dx: dict[str, np.ndarray], ctx: StepContext) -> None:
         """Apply the filter's estimate ``{extra_block: (N, size)}`` to this source's estimates (estimate − error)."""
+        ...
+
+    def error_against_truth(self, truth: Truth, index: int) -> dict[str, np.ndarray]:
+        """``{extra_block: (N, size)}`` estimate − truth at truth sample ``index`` (for NEES)."""
         ...
