@@ -15,9 +15,10 @@ import inspect
 import json
 import math
 import tomllib
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any
 
 from navbench.errors import ConfigError
 
@@ -37,8 +38,8 @@ class Field:
 
 def _type_name(kind) -> str:
     kinds = kind if isinstance(kind, tuple) else (kind,)
-    return " or ".join({float: "number", int: "integer", str: "string", bool: "boolean", list: "list"}.get(k, k.__name__)
-                       for k in kinds)
+    names = {float: "number", int: "integer", str: "string", bool: "boolean", list: "list"}
+    return " or ".join(names.get(k, k.__name__) for k in kinds)
 
 
 def check_value(path: str, value: Any, field: Field) -> Any:

@@ -24,7 +24,7 @@ hookimpl = pluggy.HookimplMarker(PROJECT_NAME)
 
 
 @hookspec
-def navbench_register(registry: "Registry") -> None:
+def navbench_register(registry: Registry) -> None:
     """Add this plugin's components to ``registry`` with :meth:`navbench.registry.Registry.add`.
 
     Called once per plugin manager, after every plugin is loaded. Kinds: ``plant``, ``sensor``, ``propagator``,

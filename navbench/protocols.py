@@ -8,13 +8,15 @@ Block-sparse matrices
     can skip the zeros (the strapdown F has 5 non-zero 3x3 blocks out of 25). ``BlockDict`` maps
     ``(row_block, col_block)`` to an array of shape ``(N, r, c)`` or ``(r, c)`` (broadcast over runs); a missing key
     is a zero block. Measurement Jacobians are ``{state_block: (N, m, size)}``; noise-input matrices are
-    ``{(state_block, noise_name): (N, size, s)}`` with a diagonal power spectral density ``{noise_name: (N, s) | (s,)}``.
+    ``{(state_block, noise_name): (N, size, s)}`` with a diagonal power spectral density
+    ``{noise_name: (N, s) | (s,)}``.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
-from typing import Any, Mapping, Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -57,7 +59,7 @@ class ErrorLayout:
             start += size
         raise KeyError(f"no error-state block {name!r}; the layout has {list(self.names)}")
 
-    def extended(self, extra: tuple[tuple[str, int], ...]) -> "ErrorLayout":
+    def extended(self, extra: tuple[tuple[str, int], ...]) -> ErrorLayout:
         return ErrorLayout(self.blocks + tuple(extra))
 
 
@@ -78,10 +80,10 @@ class NavState:
     def n_runs(self) -> int:
         return self.pos_e.shape[0]
 
-    def copy(self) -> "NavState":
+    def copy(self) -> NavState:
         return replace(self, **{f.name: getattr(self, f.name).copy() for f in fields(self)})
 
-    def take(self, runs: np.ndarray) -> "NavState":
+    def take(self, runs: np.ndarray) -> NavState:
         """The sub-batch of the given run positions (index or boolean mask)."""
         return replace(self, **{f.name: getattr(self, f.name)[runs] for f in fields(self)})
 
@@ -210,7 +212,7 @@ class Sensor(Protocol):
 
     name: str
 
-    def measure(self, truth: Truth, streams: "RunStreams") -> SensorData:  # noqa: F821 (navbench.rng.RunStreams)
+    def measure(self, truth: Truth, streams: RunStreams) -> SensorData:  # noqa: F821 (navbench.rng.RunStreams)
         """Measurements for every run in ``streams`` (N runs), arrays ``(N, T_s, ...)``."""
         ...
 
@@ -269,7 +271,7 @@ class StatefulAidingSource(AidingSource, Protocol):
     """
 
     def initial_covariance(self, nav: NavState) -> dict[tuple[str, str], np.ndarray]:
-        """Initial error covariance blocks ``{(extra_block, any_block): (N, a, b)}`` (the transpose block is implied)."""
+        """Initial error covariance blocks ``{(extra_block, any_block): (N, a, b)}``; the transpose is implied."""
         ...
 
     def propagate(self, ctx: StepContext) -> ErrorModel:

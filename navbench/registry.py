@@ -6,8 +6,9 @@ or, for kind ``strategy``, plain data (a mapping, see :mod:`navbench.strategy`).
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterator
+from typing import Any
 
 from navbench.errors import ComponentError, PluginError
 
@@ -63,7 +64,8 @@ class Registry:
             return self._components[(kind, id)]
         except KeyError:
             known = sorted(c.id for c in self if c.kind == kind)
-            raise ComponentError(f"unknown {kind} {id!r}; registered {kind} ids: {', '.join(known) or 'none'}") from None
+            listing = ", ".join(known) or "none"
+            raise ComponentError(f"unknown {kind} {id!r}; registered {kind} ids: {listing}") from None
 
     def create(self, kind: str, id: str, **params: Any) -> Any:
         """Call the factory of component ``(kind, id)`` with ``params``."""

@@ -51,5 +51,5 @@ class RunStreams:
             out[pos] = gen.standard_normal(shape)
         return out
 
-    def subset(self, positions) -> "RunStreams":
+    def subset(self, positions) -> RunStreams:
         return RunStreams(self.master_seed, tuple(self.runs[p] for p in positions), self.scenario_key)

@@ -16,9 +16,10 @@ in), and whose ``key`` is its content hash: the truth cache and every per-run ra
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 from navbench.config import Field, check_factory_table, check_table, check_value, content_hash, load_toml
 from navbench.errors import ConfigError

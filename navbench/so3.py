@@ -1,4 +1,4 @@
-"""Batched SO(3) helpers. Every function broadcasts over leading axes: vectors are ``(..., 3)``, matrices ``(..., 3, 3)``.
+"""Batched SO(3) helpers. Every function broadcasts over leading axes: vectors ``(..., 3)``, matrices ``(..., 3, 3)``.
 
 Rotation vectors ``xi`` map to matrices by paper eq. (7) (Rodrigues):
 ``R(xi) = I + sin|xi|/|xi| [xi×] + (1 − cos|xi|)/|xi|² [xi×]²``; small angles use Taylor series so the functions are
@@ -47,9 +47,10 @@ def exp_so3(rotvec: np.ndarray) -> np.ndarray:
 
 
 def log_so3(mat: np.ndarray) -> np.ndarray:
-    """Rotation vector of a rotation matrix (inverse of :func:`exp_so3`), angle in ``[0, π]``. ``(..., 3, 3) -> (..., 3)``.
+    """Rotation vector of a rotation matrix (inverse of :func:`exp_so3`), angle in [0, π]: ``(..., 3, 3) -> (..., 3)``.
 
-    Uses the antisymmetric part (angle by atan2) away from π and the symmetric part near π, where the antisymmetric part vanishes.
+    Uses the antisymmetric part (angle by atan2) away from π, and the symmetric part near π where the antisymmetric
+    part vanishes.
     """
     mat = np.asarray(mat, dtype=float)
     trace = np.trace(mat, axis1=-2, axis2=-1)

@@ -12,8 +12,9 @@ Aiding sources are applied in the listed order (sequential blocked updates), aft
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any
 
 from navbench.errors import ConfigError
 

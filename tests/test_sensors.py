@@ -12,10 +12,6 @@ import math
 
 import numpy as np
 import pytest
-from navbench_actuators import ActuatorSensor
-from navbench_imu import ImuSensor, random_walk_psd, white_noise_psd
-from navbench_magnetometer import MagnetometerSensor
-from navbench_usbl import UsblSensor, geometry
 from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
@@ -23,6 +19,10 @@ from navbench.errors import ConfigError
 from navbench.protocols import Truth
 from navbench.registry import Registry
 from navbench.rng import RunStreams
+from navbench_actuators import ActuatorSensor
+from navbench_imu import ImuSensor, random_walk_psd, white_noise_psd
+from navbench_magnetometer import MagnetometerSensor
+from navbench_usbl import UsblSensor, geometry
 
 SEED = 20140101
 G = 9.8006
