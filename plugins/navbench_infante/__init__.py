@@ -1,0 +1,24 @@
+"""navbench plugin ``infante``: a *surrogate* of the INFANTE AUV (plant ``infante``) and the paper's mission.
+
+INFANTE's own rigid-body data (Morgado et al. 2014, Table I) with NPS AUV II hydrodynamic derivatives, ellipsoid
+added mass and a sized propeller model — not Silvestre's (unpublished) INFANTE model. See
+``docs/infante-surrogate.md``.
+
+The plant factory accepts ``params`` (an :class:`~navbench_infante.model.InfanteParameters` batch), or
+``perturbation`` (level 0–3 or a float relative σ) with ``streams`` for one perturbed set per run.
+"""
+
+from navbench import hookimpl
+from navbench_infante.model import InfanteParameters, InfantePlant, nominal_parameters
+from navbench_infante.perturb import perturbed_parameters
+
+__all__ = ["InfanteParameters", "InfantePlant", "nominal_parameters", "perturbed_parameters"]
+
+
+@hookimpl
+def navbench_register(registry):
+    """Registers plant ``infante`` (the INFANTE AUV surrogate)."""
+    registry.add(
+        "plant", "infante", InfantePlant,
+        description="INFANTE AUV surrogate (Table I rigid body + NPS AUV II hydrodynamics), batched over runs",
+    )

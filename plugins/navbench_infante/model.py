@@ -1,0 +1,495 @@
+"""The INFANTE AUV *surrogate* plant: 6-DOF nonlinear vehicle dynamics in Fossen's notation (paper eqs. 10–13, 21).
+
+Rigid body from Morgado et al. 2014 Table I; hydrodynamic derivatives of the NPS AUV II (Healey & Lienard 1993)
+dimensionalised with INFANTE's length; added mass of an ellipsoid (Lamb); strip-theory cross-flow drag; a roll
+derivative for the differential planes; NPS propeller model sized for a 2 m/s cruise. See
+``docs/infante-surrogate.md`` and ``parameters.toml`` for provenance.
+
+Equation of motion, all velocities water-relative (paper eq. 21: valid for an irrotational current; for a neutrally
+buoyant body it also holds for a time-varying uniform current, because the Froude–Krylov force then equals m·a_c)::
+
+    (M_RB + M_A) q̇_r = τ_rest(R) + τ_hydro(q_r, f_ctrl) + τ_prop(u_r, n) + τ_crossflow(q_r) − C_RB(q_r) q_r
+                       [− C_A(q_r) q_r, only if ``added_mass_coriolis``: the NPS derivatives already contain it]
+
+``q_r = [v_r; ω]`` with ``v_r = v_b − Rᵀ v_c`` the body velocity relative to the water. ``M_RB``, ``C_RB`` use the
+linear-velocity-independent parametrisation (Fossen 2011, eq. 3.60), so by Fossen's Property 2 the rigid-body terms
+are the same in q and q_r for a constant current.
+
+Inputs ``f_ctrl = [δbc, δsc, δd, δr, n]`` (rad, rad, rad, rad, rad/s) map onto the NPS terms as: port/starboard bow
+planes ``δbp, δbs = δbc ± δd`` (so NPS ``δbp + δbs = 2 δbc``), stern planes ``δsc ± δd`` (NPS ``δs = δsc``, and the
+per-fin drag ``Σ δ² ∝ δsc² + δd²``), rudder ``δr``, propeller ``n``. ``+δd`` (port planes trailing edge down,
+starboard up) gives a positive (starboard-down) roll moment; the differential mode adds no net heave or pitch.
+
+Everything is batched over runs' parameter sets: a plant built from ``N`` parameter sets takes inputs ``(N, ...)``
+(or extra leading axes ``(S, N, ...)``, which the batched Jacobians use).
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from functools import cache
+from pathlib import Path
+from types import MappingProxyType
+
+import numpy as np
+from scipy.special import elliprd
+
+from navbench.so3 import skew
+
+PARAMETERS_FILE = Path(__file__).with_name("parameters.toml")
+
+#: Input order of ``f_ctrl``.
+FCTRL_NAMES = ("delta_bc", "delta_sc", "delta_d", "delta_r", "n")
+
+# Augmented variable columns every monomial of τ is built from (see _TERMS and _rigid_terms): velocities, the NPS
+# plane inputs, u·ε(u, n), the propeller term, and g_b = Rᵀ e_z (the only place attitude enters).
+_ONE, _U, _V, _W, _P, _Q, _R, _DB2, _DS, _DD, _DR, _UEPS, _PROP, _GX, _GY, _GZ = range(16)
+_VEL, _OMEGA, _GRAV = (_U, _V, _W), (_P, _Q, _R), (_GX, _GY, _GZ)
+_N_AUG = 16
+_PLANE_SCALE = np.array([2.0, 1.0, 1.0, 1.0])  # [δbc, δsc, δd, δr] → [δbp + δbs, δs, δd, δr]
+_LEVI_CIVITA = tuple((i, j, k, s) for (i, j, k), s in [((0, 1, 2), 1), ((1, 2, 0), 1), ((2, 0, 1), 1),
+                                                        ((0, 2, 1), -1), ((2, 1, 0), -1), ((1, 0, 2), -1)])
+
+# Every NPS term: (dof, coefficient, length power k of r_k = ½ρL^k, factors). A coefficient that appears twice
+# (X'δsδs on δsc² and δd²) sums its monomials. Read next to the reference file's equations.
+_TERMS: tuple[tuple[int, str, int, tuple[int, ...]], ...] = (
+    # Surge X
+    (0, "Xvv", 2, (_V, _V)), (0, "Xww", 2, (_W, _W)),
+    (0, "Xvr", 3, (_V, _R)), (0, "Xwq", 3, (_W, _Q)), (0, "Xvp", 3, (_V, _P)),
+    (0, "Xqq", 4, (_Q, _Q)), (0, "Xrr", 4, (_R, _R)), (0, "Xpr", 4, (_P, _R)), (0, "Xpp", 4, (_P, _P)),
+    (0, "Xrdr", 3, (_U, _R, _DR)), (0, "Xqds", 3, (_U, _Q, _DS)), (0, "Xqdb2", 3, (_U, _Q, _DB2)),
+    (0, "Xvdr", 2, (_U, _V, _DR)), (0, "Xwds", 2, (_U, _W, _DS)), (0, "Xwdb2", 2, (_U, _W, _DB2)),
+    (0, "Xdsds", 2, (_U, _U, _DS, _DS)), (0, "Xdsds", 2, (_U, _U, _DD, _DD)), (0, "Xdrdr", 2, (_U, _U, _DR, _DR)),
+    (0, "Xqdsn", 3, (_UEPS, _Q, _DS)), (0, "Xwdsn", 2, (_UEPS, _W, _DS)), (0, "Xdsdsn", 2, (_UEPS, _U, _DS, _DS)),
+    (0, "Cd0", 2, (_PROP,)),
+    # Sway Y
+    (1, "Yv", 2, (_U, _V)), (1, "Yvw", 2, (_V, _W)), (1, "Ydr", 2, (_U, _U, _DR)),
+    (1, "Yp", 3, (_U, _P)), (1, "Yr", 3, (_U, _R)), (1, "Yvq", 3, (_V, _Q)), (1, "Ywp", 3, (_W, _P)),
+    (1, "Ywr", 3, (_W, _R)),
+    (1, "Ypq", 4, (_P, _Q)), (1, "Yqr", 4, (_Q, _R)),
+    # Heave Z
+    (2, "Zw", 2, (_U, _W)), (2, "Zvv", 2, (_V, _V)), (2, "Zds", 2, (_U, _U, _DS)), (2, "Zdb2", 2, (_U, _U, _DB2)),
+    (2, "Zq", 3, (_U, _Q)), (2, "Zvp", 3, (_V, _P)), (2, "Zvr", 3, (_V, _R)),
+    (2, "Zpp", 4, (_P, _P)), (2, "Zpr", 4, (_P, _R)), (2, "Zrr", 4, (_R, _R)),
+    (2, "Zqn", 3, (_UEPS, _Q)), (2, "Zwn", 2, (_UEPS, _W)), (2, "Zdsn", 2, (_UEPS, _U, _DS)),
+    # Roll K
+    (3, "Kv", 3, (_U, _V)), (3, "Kvw", 3, (_V, _W)),
+    (3, "Kp", 4, (_U, _P)), (3, "Kr", 4, (_U, _R)), (3, "Kvq", 4, (_V, _Q)), (3, "Kwp", 4, (_W, _P)),
+    (3, "Kwr", 4, (_W, _R)),
+    (3, "Kpq", 5, (_P, _Q)), (3, "Kqr", 5, (_Q, _R)),
+    (3, "Kpn", 4, (_UEPS, _P)), (3, "Kprop", 3, (_U, _U)), (3, "Kdd", 3, (_U, _U, _DD)),
+    # Pitch M
+    (4, "Mw", 3, (_U, _W)), (4, "Mvv", 3, (_V, _V)), (4, "Mds", 3, (_U, _U, _DS)), (4, "Mdb2", 3, (_U, _U, _DB2)),
+    (4, "Mq", 4, (_U, _Q)), (4, "Mvp", 4, (_V, _P)), (4, "Mvr", 4, (_V, _R)),
+    (4, "Mpp", 5, (_P, _P)), (4, "Mpr", 5, (_P, _R)), (4, "Mrr", 5, (_R, _R)),
+    (4, "Mqn", 4, (_UEPS, _Q)), (4, "Mwn", 3, (_UEPS, _W)), (4, "Mdsn", 3, (_UEPS, _U, _DS)),
+    # Yaw N
+    (5, "Nv", 3, (_U, _V)), (5, "Nvw", 3, (_V, _W)), (5, "Ndr", 3, (_U, _U, _DR)), (5, "Nprop", 3, (_U, _U)),
+    (5, "Np", 4, (_U, _P)), (5, "Nr", 4, (_U, _R)), (5, "Nvq", 4, (_V, _Q)), (5, "Nwp", 4, (_W, _P)),
+    (5, "Nwr", 4, (_W, _R)),
+    (5, "Npq", 5, (_P, _Q)), (5, "Nqr", 5, (_Q, _R)),
+)
+
+#: Added-mass derivatives (prime, computed from the ellipsoid) and the length power of each: M_A = −diag(r_k X'u̇, …).
+ADDED_MASS_TERMS: tuple[tuple[str, int], ...] = (
+    ("Xudot", 3), ("Yvdot", 3), ("Zwdot", 3), ("Kpdot", 5), ("Mqdot", 5), ("Nrdot", 5),
+)
+
+
+@dataclass(frozen=True)
+class InfanteGeometry:
+    """Fixed (never perturbed) geometry and model-structure constants of the surrogate, from ``parameters.toml``."""
+
+    length_m: float
+    ellipsoid_semi_axes_m: tuple[float, float, float]
+    crossflow_height_m: float
+    crossflow_breadth_m: float
+    crossflow_strips: int
+    fin_arm_m: float
+    added_mass_coriolis: bool
+    thrust_coefficient_factor: float
+    max_rate_rad_s: float
+
+
+@dataclass(frozen=True)
+class InfanteParameters:
+    """A batch of ``N`` parameter sets of the INFANTE surrogate (leading run axis on every array).
+
+    mass_kg, density_kg_m3, weight_n, buoyancy_n (N,) · inertia_diag_kg_m2 (N, 3) about the body origin ·
+    cg_b_m, cb_b_m (N, 3) · hydro: {name: (N,)} nondimensional (prime) hydrodynamic coefficients, including the
+    ellipsoid added mass (``Xudot`` …), the roll-plane derivative ``Kdd``, cross-flow ``Cdy``, ``Cdz`` and propulsion
+    ``Cd0``, ``speed_per_rate_m`` (m/rad) · geometry: shared, unperturbed.
+    """
+
+    mass_kg: np.ndarray
+    density_kg_m3: np.ndarray
+    weight_n: np.ndarray
+    buoyancy_n: np.ndarray
+    inertia_diag_kg_m2: np.ndarray
+    cg_b_m: np.ndarray
+    cb_b_m: np.ndarray
+    hydro: Mapping[str, np.ndarray]
+    geometry: InfanteGeometry = field(compare=False)
+
+    #: The rigid-body fields, in the order perturbations are drawn.
+    RIGID_FIELDS = ("mass_kg", "density_kg_m3", "buoyancy_n", "weight_n", "inertia_diag_kg_m2", "cg_b_m", "cb_b_m")
+
+    @property
+    def n_runs(self) -> int:
+        return self.mass_kg.shape[0]
+
+    def take(self, runs) -> InfanteParameters:
+        """The sub-batch of the given run positions (index array, slice or boolean mask)."""
+        rigid = {name: getattr(self, name)[runs] for name in self.RIGID_FIELDS}
+        return replace(self, **rigid, hydro=MappingProxyType({k: v[runs] for k, v in self.hydro.items()}))
+
+    def as_flat(self) -> dict[str, np.ndarray]:
+        """Every perturbable scalar as ``{name: (N,)}`` (vector fields split as ``name[i]``), for tables and tests."""
+        out: dict[str, np.ndarray] = {}
+        for name in self.RIGID_FIELDS:
+            value = getattr(self, name)
+            if value.ndim == 1:
+                out[name] = value
+            else:
+                out.update({f"{name}[{i}]": value[:, i] for i in range(value.shape[1])})
+        out.update(self.hydro)
+        return out
+
+
+# -------------------------------------------------------------------------------------------------------------------
+# Nominal parameters
+# -------------------------------------------------------------------------------------------------------------------
+
+
+def ellipsoid_added_mass(semi_axes_m, density_kg_m3: float) -> np.ndarray:
+    """Added mass of a triaxial ellipsoid moving in unbounded fluid (Lamb 1932, art. 114–115), about its centre.
+
+    Returns ``[A11, A22, A33, A44, A55, A66]`` (kg, kg, kg, kg m², kg m², kg m²), all positive (``M_A = diag(A)``).
+    ``α0 = abc ∫₀^∞ dλ / ((a²+λ) Δ)`` etc. are Carlson integrals: ``α0 = (2/3) abc R_D(b², c², a²)``.
+    """
+    a, b, c = (float(s) for s in semi_axes_m)
+    abc = a * b * c
+    alpha0 = 2.0 / 3.0 * abc * elliprd(b * b, c * c, a * a)
+    beta0 = 2.0 / 3.0 * abc * elliprd(a * a, c * c, b * b)
+    gamma0 = 2.0 / 3.0 * abc * elliprd(a * a, b * b, c * c)
+    fluid_mass = 4.0 / 3.0 * np.pi * density_kg_m3 * abc
+    translation = [k0 / (2.0 - k0) * fluid_mass for k0 in (alpha0, beta0, gamma0)]
+
+    def rotation(b2: float, c2: float, beta: float, gamma: float) -> float:
+        # Lamb art. 115: rotation about the axis normal to the (b, c) plane.
+        if abs(b2 - c2) < 1e-15 * max(b2, c2):
+            return 0.0  # axis of symmetry: a spheroid spinning about its axis displaces no fluid
+        return fluid_mass / 5.0 * (b2 - c2) ** 2 * (gamma - beta) / (2.0 * (b2 - c2) + (b2 + c2) * (beta - gamma))
+
+    rotational = [
+        rotation(b * b, c * c, beta0, gamma0),
+        rotation(c * c, a * a, gamma0, alpha0),
+        rotation(a * a, b * b, alpha0, beta0),
+    ]
+    return np.array(translation + rotational)
+
+
+def roll_plane_derivative(hydro: Mapping[str, float], fin_arm_m: float, length_m: float) -> float:
+    """``K'δd``: roll moment of the differential planes, from the NPS plane lift derivatives (per fin).
+
+    A fin's lift is ``½ρu² S C_Lα δ``; the NPS heave derivatives give ``S C_Lα = |Z'δb/2| L²`` per bow fin and
+    ``|Z'δs| L² / 2`` per stern fin. With the four planes at ``±y_fin`` deflected ``±δd``, the moment is
+    ``K = ½ρu² y_fin (2 |Z'δb/2| + |Z'δs|) L² δd`` = ``r3 u² K'δd δd``.
+    """
+    return fin_arm_m / length_m * (2.0 * abs(hydro["Zdb2"]) + abs(hydro["Zds"]))
+
+
+@cache
+def _nominal_table() -> tuple[dict, InfanteGeometry, dict[str, float]]:
+    with PARAMETERS_FILE.open("rb") as fh:
+        table = tomllib.load(fh)
+    geo, prop = table["geometry"], table["propulsion"]
+    geometry = InfanteGeometry(
+        length_m=float(geo["length_m"]),
+        ellipsoid_semi_axes_m=tuple(float(s) for s in geo["ellipsoid_semi_axes_m"]),
+        crossflow_height_m=float(geo["crossflow_height_m"]),
+        crossflow_breadth_m=float(geo["crossflow_breadth_m"]),
+        crossflow_strips=int(geo["crossflow_strips"]),
+        fin_arm_m=float(geo["fin_arm_m"]),
+        added_mass_coriolis=bool(geo["added_mass_coriolis"]),
+        thrust_coefficient_factor=float(prop["thrust_coefficient_factor"]),
+        max_rate_rad_s=float(prop["max_rate_rad_s"]),
+    )
+    hydro: dict[str, float] = {}
+    for group in table["hydrodynamic"].values():
+        hydro.update({name: float(value) for name, value in group.items()})
+    # Derived coefficients (documented in parameters.toml): ellipsoid added mass in prime form, roll-plane derivative.
+    rho, length = float(table["rigid_body"]["density_kg_m3"]), geometry.length_m
+    # Lamb's factors of the ellipsoid's *shape*, applied to INFANTE's displaced volume m/ρ (neutral buoyancy): the
+    # hull is boxier than the (L/2, 0.55, 0.30) ellipsoid, whose own volume is only 2/3 of INFANTE's.
+    semi = geometry.ellipsoid_semi_axes_m
+    volume_ratio = float(table["rigid_body"]["mass_kg"]) / rho / (4.0 / 3.0 * np.pi * semi[0] * semi[1] * semi[2])
+    added = volume_ratio * ellipsoid_added_mass(semi, rho)
+    for (name, power), value in zip(ADDED_MASS_TERMS, added):
+        hydro[name] = -value / (0.5 * rho * length**power)
+    hydro["Kdd"] = roll_plane_derivative(hydro, geometry.fin_arm_m, length)
+    return table, geometry, hydro
+
+
+def parameter_table() -> dict:
+    """The raw ``parameters.toml`` contents (read once)."""
+    return _nominal_table()[0]
+
+
+def nominal_parameters(n_runs: int = 1) -> InfanteParameters:
+    """``n_runs`` identical copies of the nominal INFANTE-surrogate parameter set."""
+    table, geometry, hydro = _nominal_table()
+    rb = table["rigid_body"]
+
+    def rep(value) -> np.ndarray:
+        arr = np.asarray(value, dtype=float)
+        return np.repeat(arr[None, ...], n_runs, axis=0)
+
+    return InfanteParameters(
+        mass_kg=rep(rb["mass_kg"]),
+        density_kg_m3=rep(rb["density_kg_m3"]),
+        weight_n=rep(rb["weight_n"]),
+        buoyancy_n=rep(rb["buoyancy_n"]),
+        inertia_diag_kg_m2=rep(rb["inertia_diag_kg_m2"]),
+        cg_b_m=rep(rb["cg_b_m"]),
+        cb_b_m=rep(rb["cb_b_m"]),
+        hydro=MappingProxyType({name: rep(value) for name, value in sorted(hydro.items())}),
+        geometry=geometry,
+    )
+
+
+# -------------------------------------------------------------------------------------------------------------------
+# The plant
+# -------------------------------------------------------------------------------------------------------------------
+
+
+def _rigid_terms(mass, cg, inertia, net_weight, arm, added_mass=None) -> list[tuple[int, tuple[int, ...], np.ndarray]]:
+    """Monomial terms ``(dof, factors, coefficient (N,))`` of ``τ_rest − C_RB(q) q [− C_A(q) q]``.
+
+    ``C_RB q = [m(ω×v + ω×(ω×r_g)); m r_g×(ω×v) + ω×(I ω)]`` (Fossen 2011 eq. 3.60), written with
+    ``(a×b)_i = Σ ε_ijk a_j b_k`` and ``ω×(ω×r) = ω (ω·r) − r |ω|²``, ``r×(ω×v) = ω (r·v) − v (r·ω)``.
+    """
+    terms: list[tuple[int, tuple[int, ...], np.ndarray]] = []
+    for i in range(3):
+        terms.append((i, (_GRAV[i],), net_weight))  # (W − B) g_b
+        for k in range(3):
+            terms.append((i, (_OMEGA[i], _OMEGA[k]), -mass * cg[:, k]))  # −m ω (ω·r_g)
+            terms.append((i, (_OMEGA[k], _OMEGA[k]), mass * cg[:, i]))  # +m r_g |ω|²
+            terms.append((3 + i, (_OMEGA[i], _VEL[k]), -mass * cg[:, k]))  # −m ω (r_g·v)
+            terms.append((3 + i, (_VEL[i], _OMEGA[k]), mass * cg[:, k]))  # +m v (r_g·ω)
+    for i, j, k, sign in _LEVI_CIVITA:
+        terms.append((i, (_OMEGA[j], _VEL[k]), -sign * mass))  # −m ω×v
+        terms.append((3 + i, (_OMEGA[j], _OMEGA[k]), -sign * inertia[:, k]))  # −ω×(I ω)
+        terms.append((3 + i, (_GRAV[k],), sign * arm[:, j]))  # (W r_g − B r_b) × g_b
+        if added_mass is not None:  # −C_A q = −[ω×(A_v v); v×(A_v v) + ω×(A_ω ω)]
+            terms.append((i, (_OMEGA[j], _VEL[k]), -sign * added_mass[:, k]))
+            terms.append((3 + i, (_VEL[j], _VEL[k]), -sign * added_mass[:, k]))
+            terms.append((3 + i, (_OMEGA[j], _OMEGA[k]), -sign * added_mass[:, 3 + k]))
+    return terms
+
+
+class InfantePlant:
+    """The INFANTE AUV surrogate: ``(f_v, f_ω) = f(v_r, ω, R, f_ctrl; Θ)`` for ``N`` parameter sets at once.
+
+    Construction precomputes every dimensional coefficient and the inverse mass matrix ``(M_RB + M_A)⁻¹`` (N, 6, 6),
+    so one evaluation costs a fixed handful of array operations whatever ``N`` is.
+
+    params: a batch of parameter sets (default: one nominal set), or ``perturbation`` (level 0–3, or a float relative
+    σ) with ``streams`` (:class:`navbench.rng.RunStreams`) to draw one perturbed set per run.
+    """
+
+    id = "infante"
+
+    # -- truth generation (the core's scenario layer calls these two; see navbench.pipeline) --------------------------
+    @staticmethod
+    def mission_type():
+        """The type of ``[truth.mission]``: :class:`navbench_infante.mission.MissionParameters`."""
+        from navbench_infante.mission import MissionParameters
+
+        return MissionParameters
+
+    @staticmethod
+    def fly(mission, current, imu_rate_hz: float, integrator_rate_hz: float):
+        """The truth of ``mission`` flown by the nominal surrogate (:func:`navbench_infante.mission.fly_mission`)."""
+        from navbench_infante.mission import fly_mission
+
+        return fly_mission(mission, current=current, imu_rate_hz=imu_rate_hz, integrator_rate_hz=integrator_rate_hz)
+
+    def __init__(self, params: InfanteParameters | None = None, *, perturbation=None, streams=None) -> None:
+        if params is None:
+            if perturbation is None or streams is None:
+                params = nominal_parameters(1 if streams is None else streams.n_runs)
+            else:
+                from navbench_infante.perturb import perturbed_parameters
+
+                params = perturbed_parameters(perturbation, streams)
+        self.params = params
+        geo = params.geometry
+        rho, length = params.density_kg_m3, geo.length_m
+        r_k = {k: 0.5 * rho * length**k for k in range(2, 6)}  # (N,) each
+
+        # Mass matrix M_RB + M_A (Fossen 2011 eq. 3.44 with I_o about the origin), inverted once per parameter set.
+        mass, cg = params.mass_kg, params.cg_b_m
+        m_rb = np.zeros((params.n_runs, 6, 6))
+        m_rb[:, :3, :3] = mass[:, None, None] * np.eye(3)
+        m_rb[:, :3, 3:] = -mass[:, None, None] * skew(cg)
+        m_rb[:, 3:, :3] = mass[:, None, None] * skew(cg)
+        m_rb[:, 3:, 3:] = params.inertia_diag_kg_m2[:, :, None] * np.eye(3)
+        self.added_mass = np.stack(
+            [-r_k[power] * params.hydro[name] for name, power in ADDED_MASS_TERMS], axis=-1
+        )  # (N, 6), positive
+        self.mass_matrix = m_rb + self.added_mass[:, :, None] * np.eye(6)
+        self.mass_matrix_inv = np.linalg.inv(self.mass_matrix)
+
+        # Restoring: τ_rest = [(W − B) g_b; (W r_g − B r_b) × g_b] with g_b = Rᵀ e_z (down, in b).
+        self._net_weight = params.weight_n - params.buoyancy_n  # (N,)
+        self._restoring_arm = params.weight_n[:, None] * cg - params.buoyancy_n[:, None] * params.cb_b_m  # (N, 3) N m
+
+        # τ − C q is linear in the parameters: τ = C φ(q, R, f_ctrl) + τ_crossflow, with φ the monomials of _TERMS and
+        # of the rigid-body/restoring terms. Build the gather indices (K, 4) and the coefficient matrix (N, 6, K) once.
+        terms = [(dof, cols, r_k[power] * params.hydro[name]) for dof, name, power, cols in _TERMS]
+        terms += _rigid_terms(mass, cg, params.inertia_diag_kg_m2, self._net_weight, self._restoring_arm,
+                              self.added_mass if geo.added_mass_coriolis else None)
+        # Sorted by factor count, so the third and fourth factors multiply only the tail of the monomial vector.
+        terms.sort(key=lambda term: len(term[1]))
+        factors = np.full((len(terms), 4), _ONE)
+        coef = np.zeros((params.n_runs, 6, len(terms)))
+        for k, (dof, cols, value) in enumerate(terms):
+            factors[k, : len(cols)] = cols
+            coef[:, dof, k] = value
+        n_factors = np.array([len(cols) for _, cols, _ in terms])
+        self._factors = tuple(factors.T)  # four (K,) index arrays
+        self._tail3, self._tail4 = int(np.searchsorted(n_factors, 3)), int(np.searchsorted(n_factors, 4))
+        self._coef = coef
+
+        # Propulsion: X_prop = r2 Cd0 (k n|k n| − u|u|) (the Cd0 term of _TERMS); ε(n) terms need u·ε(u, n).
+        self._speed_per_rate = params.hydro["speed_per_rate_m"]  # (N,)
+        c_t1 = geo.thrust_coefficient_factor * length**2 / 2.0
+        self._ct1 = c_t1
+        self._eps_den = np.sqrt(c_t1 + 1.0) - 1.0
+
+        # Cross-flow strips (midpoint rule over the hull): positions x_s (S,) and ½ρ C_d h dx per strip (N, S).
+        n_strips = geo.crossflow_strips
+        dx = length / n_strips
+        self._x_strip = -length / 2.0 + dx * (np.arange(n_strips) + 0.5)
+        self._cy = (0.5 * rho * params.hydro["Cdy"] * geo.crossflow_height_m * dx)[:, None]
+        self._cz = (0.5 * rho * params.hydro["Cdz"] * geo.crossflow_breadth_m * dx)[:, None]
+
+    @staticmethod
+    def nominal_parameters(n_runs: int = 1) -> InfanteParameters:
+        """See :func:`nominal_parameters`."""
+        return nominal_parameters(n_runs)
+
+    @property
+    def n_runs(self) -> int:
+        return self.params.n_runs
+
+    @property
+    def max_rate_rad_s(self) -> float:
+        return self.params.geometry.max_rate_rad_s
+
+    # ---------------------------------------------------------------------------------------------------------------
+
+    def generalized_force(self, vel_b, omega_b, mat_eb, fctrl) -> np.ndarray:
+        """Right-hand side ``τ − C_RB(q_r) q_r`` (…, N, 6) in N and N m; inputs (…, N, 3|3×3|5), water-relative."""
+        u, v, w = vel_b[..., 0], vel_b[..., 1], vel_b[..., 2]
+        n = fctrl[..., 4]
+        k_n = self._speed_per_rate * n
+        # u·ε(u, n) of the NPS propeller-wake terms, written without 1/u: with η = k n/u,
+        # u ε = −u + sgn(n) (√(u² + C_t1 k n|k n| sgn u) − |u|) / (√(C_t1 + 1) − 1); zero at the design point η = 1.
+        sgn_u = np.where(u >= 0.0, 1.0, -1.0)
+        root = np.sqrt(np.maximum(u * u + self._ct1 * k_n * np.abs(k_n) * sgn_u, 0.0))
+        u_eps = -u + np.sign(n) * (root - np.abs(u)) / self._eps_den
+        prop = k_n * np.abs(k_n) - u * np.abs(u)
+
+        aug = np.concatenate(
+            [np.ones(vel_b.shape[:-1] + (1,)), vel_b, omega_b, fctrl[..., :4] * _PLANE_SCALE,
+             u_eps[..., None], prop[..., None], mat_eb[..., 2, :]],  # g_b = Rᵀ e_z: the third row of R
+            axis=-1,
+        )  # (…, N, 16)
+        lead, n_runs = aug.shape[:-2], aug.shape[-2]
+        # Variables first (16, L, N): gathering whole rows is several times faster than gathering along the last axis.
+        aug = np.ascontiguousarray(aug.reshape(-1, n_runs, _N_AUG).transpose(2, 0, 1))
+        f0, f1, f2, f3 = self._factors
+        t3, t4 = self._tail3, self._tail4
+        mono = aug[f0] * aug[f1]  # (K, L, N)
+        mono[t3:] *= aug[f2[t3:]]
+        mono[t4:] *= aug[f3[t4:]]
+        tau = self._coef @ mono.transpose(2, 0, 1)  # (N, 6, K) @ (N, K, L) -> (N, 6, L)
+        tau = tau.transpose(2, 0, 1).reshape(*lead, n_runs, 6)
+
+        # Strip-theory cross-flow drag: local cross-flow (v + x r, w − x q) at each strip, drag ∝ |·|² along it.
+        x = self._x_strip
+        v_loc = v[..., None] + x * omega_b[..., 2, None]
+        w_loc = w[..., None] - x * omega_b[..., 1, None]
+        speed = np.sqrt(v_loc * v_loc + w_loc * w_loc + 1e-30)  # the 1e-30 only guards 0/0 (the drag is C¹ at 0)
+        drag = (self._cy * v_loc * v_loc + self._cz * w_loc * w_loc) / speed
+        d_y, d_z = -drag * v_loc, -drag * w_loc
+        tau[..., 1] += d_y.sum(-1)
+        tau[..., 2] += d_z.sum(-1)
+        tau[..., 4] -= d_z @ x
+        tau[..., 5] += d_y @ x
+
+        return tau
+
+    def q_dot(self, vel_b, omega_b, mat_eb, fctrl) -> np.ndarray:
+        """``q̇_r = (M_RB + M_A)⁻¹ (τ − C q)`` stacked ``[f_v, f_ω]`` (…, N, 6)."""
+        tau = self.generalized_force(vel_b, omega_b, mat_eb, fctrl)
+        return np.einsum("nij,...nj->...ni", self.mass_matrix_inv, tau)
+
+    def accelerations(self, vel_b, omega_b, mat_eb, fctrl) -> tuple[np.ndarray, np.ndarray]:
+        """``(f_v, f_ω)`` of eqs. (12)–(13): d(v_r)/dt (N, 3) m/s² and dω/dt (N, 3) rad/s².
+
+        vel_b (N, 3) water-relative body velocity m/s · omega_b (N, 3) rad/s · mat_eb (N, 3, 3) · fctrl (N, 5).
+        """
+        qd = self.q_dot(vel_b, omega_b, mat_eb, fctrl)
+        return qd[..., :3], qd[..., 3:]
+
+    def linear_acceleration(self, vel_b, omega_b, mat_eb, fctrl) -> np.ndarray:
+        """``f_v`` alone (N, 3) m/s² (rows 0–2 of ``M⁻¹``; τ is needed whole because ``M⁻¹`` couples the axes)."""
+        tau = self.generalized_force(vel_b, omega_b, mat_eb, fctrl)
+        return np.einsum("nij,...nj->...ni", self.mass_matrix_inv[:, :3], tau)
+
+    def angular_acceleration(self, vel_b, omega_b, mat_eb, fctrl) -> np.ndarray:
+        """``f_ω`` alone (N, 3) rad/s²."""
+        tau = self.generalized_force(vel_b, omega_b, mat_eb, fctrl)
+        return np.einsum("nij,...nj->...ni", self.mass_matrix_inv[:, 3:], tau)
+
+    # ---------------------------------------------------------------------------------------------------------------
+
+    #: Central-difference steps for velocity (m/s), angular rate (rad/s), fins (rad) and propeller rate (rad/s).
+    #: The model is polynomial of degree ≤ 4 in these except for the ε(n) and cross-flow terms, so the truncation
+    #: error h²/6·f''' is ~1e-11 relative at h = 1e-5, and the rounding error eps·|τ|/(|M| h) ~ 1e-10 m/s² per unit.
+    JACOBIAN_STEPS = (1e-5, 1e-5, 1e-5, 1e-3)
+
+    def jacobians(self, vel_b, omega_b, mat_eb, fctrl) -> dict[str, np.ndarray]:
+        """Jacobians of ``q̇_r = [f_v; f_ω]`` (rows) at the given point, for every run in one vectorised call.
+
+        Returns ``{"vel": (N, 6, 3), "omega": (N, 6, 3), "fctrl": (N, 6, 5), "att": (N, 6, 3)}``. ``vel``, ``omega``,
+        ``fctrl`` are central differences (the 2·11 perturbed inputs stacked on a leading axis, one plant call);
+        ``att`` is analytic: attitude enters only the restoring forces, and for the left perturbation
+        ``R(δλ) = exp([δλ×]) R`` (δλ in e, as the estimate's error of :mod:`navbench`),
+        ``∂(Rᵀ e_z)/∂δλ = Rᵀ [e_z×]``.
+        """
+        h_v, h_w, h_fin, h_n = self.JACOBIAN_STEPS
+        steps = np.array([h_v] * 3 + [h_w] * 3 + [h_fin] * 4 + [h_n])
+        n_in = steps.size
+        x0 = np.concatenate([vel_b, omega_b, fctrl], axis=-1)  # (N, 11)
+        delta = np.concatenate([np.diag(steps), -np.diag(steps)])  # (22, 11)
+        x = x0[None] + delta[:, None, :]  # (22, N, 11)
+        qd = self.q_dot(x[..., :3], x[..., 3:6], np.broadcast_to(mat_eb, (2 * n_in, *mat_eb.shape)), x[..., 6:])
+        jac = np.moveaxis((qd[:n_in] - qd[n_in:]) / (2.0 * steps)[:, None, None], 0, -1)  # (N, 6, 11)
+
+        dg_datt = np.swapaxes(mat_eb, -1, -2) @ skew(np.array([0.0, 0.0, 1.0]))  # (N, 3, 3)
+        dtau = np.concatenate(
+            [self._net_weight[:, None, None] * dg_datt, skew(self._restoring_arm) @ dg_datt], axis=-2
+        )  # (N, 6, 3)
+        return {
+            "vel": jac[..., 0:3],
+            "omega": jac[..., 3:6],
+            "fctrl": jac[..., 6:11],
+            "att": self.mass_matrix_inv @ dtau,
+        }
+
