@@ -1,0 +1,414 @@
+"""Multirate strapdown INS (paper §II; Savage, *Strapdown Analytics* 2nd ed. §7.1–7.3), flat earth, constant gravity.
+
+One call of :meth:`StrapdownINS.propagate` is one *moderate-speed* cycle ``m`` = ``[t_{m-1}, t_m]`` of length
+``T = K h``; it consumes the ``K`` *high-speed* IMU increments ``Δα_l = ∫ω dt``, ``Δυ_l = ∫f dt`` (l = 1..K, each
+over ``h``; bias-compensated here: ``Δα_l = Δθ_l − b̂_ω h``, ``Δυ_l = Δv_l − b̂_a h``, paper eqs. 1–2).
+
+High-speed integrals, in the body frame ``B(m-1)`` of the cycle start (Savage's notation; ``α(t)``, ``υ(t)`` are
+the partial sums since ``t_{m-1}`` and ``S_α = ∫α dt``, ``S_υ = ∫υ dt``)::
+
+    coning     β_l      = β_{l-1}      + ½ (α_{l-1} + Δα_{l-1}/6) × Δα_l                      (Savage 7.1.1.1)
+    sculling   Δv_scl,l = Δv_scl,l-1   + ½ [(α_{l-1} + Δα_{l-1}/6) × Δυ_l + (υ_{l-1} + Δυ_{l-1}/6) × Δα_l]
+    scrolling  ΔR_scr,l = ΔR_scr,l-1   + ∫_l [Δv_scl + (α × υ − S_α × f + S_υ × ω)/6] dt      (Savage 7.3.3)
+
+The "previous increment" terms come from modelling ω and f as linear in time over each pair of successive
+intervals; the integral in the scrolling recursion is evaluated exactly under that same model (coefficients derived
+symbolically; see :func:`cycle_integrals`, which is the readable loop over ``l``). The recursions are bilinear in
+the increments, so :class:`StrapdownINS` runs that loop once, on unit increments, to get K x K coefficient matrices
+(``β = Σ_ab B_ab Δα_a × Δα_b`` etc.) and then costs one stacked cross product per cycle for all runs.
+
+Stateless by design: the previous increment of the first interval of a cycle would be the last one of the previous
+cycle in a real-time system; here it is the one the linear-rate model implies, ``2 Δα_1 − Δα_2`` (``Δα_1`` when
+``K = 1``: constant rate). For ``K = 2`` this makes the recursions equal to the classic two-sample forms
+``β = ⅔ Δα_1 × Δα_2`` and ``Δv_scl = ⅔ (Δα_1 × Δυ_2 + Δυ_1 × Δα_2)`` (Miller 1983; Ignagni 1996), exact for a
+linear rate and specific force. Keeping no state means ``propagate`` is a pure function of its arguments: sub-batches,
+re-propagation and finite-difference checks all just work.
+
+Moderate-speed update (closed form; ``φ = α + β``, ``θ = |α|``, ``R = mat_eb``)::
+
+    R_m = R_{m-1} R(φ)                                                                   paper eq. (7)
+    v_m = v_{m-1} + R_{m-1} Δv_SF + g T,    Δv_SF = υ + ΔvRot + Δv_scl
+    p_m = p_{m-1} + v_{m-1} T + ½ g T² + R_{m-1} ΔR_SF,    ΔR_SF = S_υ + ΔRRot + ΔR_scr
+    ΔvRot = (1 − cos θ)/θ² α × υ + (1 − sin θ/θ)/θ² α × (α × υ)                          (Savage 7.2.2.2)
+    ΔRRot = (S_α × υ + α × S_υ)/6 + T [(θ − sin θ)/θ³ − 1/6] α × υ + T [(½ − (1 − cos θ)/θ²)/θ²] α × (α × υ)
+
+``ΔvRot`` and ``ΔRRot`` are exact when ω and f are constant over the cycle (``∫ R(ω t) f dt`` in closed form); their
+second-order parts are ``½ α × υ`` and ``(S_α × υ + α × S_υ)/6``, and the coning/sculling/scrolling terms carry the
+second-order effect of ω and f varying inside the cycle.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from navbench.errors import ConfigError
+from navbench.protocols import ErrorModel, ImuStep, NavState
+from navbench.so3 import skew
+from navbench.units import DEG_PER_S, GRAVITY_LISBON, MG
+
+__all__ = ["CycleIntegrals", "StrapdownINS", "cycle_integrals", "psd_from_sample_std"]
+
+# Below θ² = 1e-3 (θ ≈ 0.032 rad) the coefficient functions use 4-term Taylor series: the first omitted term of
+# sin θ/θ is θ⁸/9! ≈ 3e-18 there (the other series converge faster). Above it the cancelling closed forms
+# (1 − sin θ/θ)/θ² and (½ − (1 − cos θ)/θ²)/θ² lose at most ~12 eps/θ² ≈ 3e-12 relative, on terms that are
+# themselves O(θ²) corrections.
+_SERIES_THETA_SQ = 1e-3
+
+
+def psd_from_sample_std(sigma: float | np.ndarray, rate_hz: float) -> float | np.ndarray:
+    """White-noise PSD of a sensor whose individual readings at ``rate_hz`` have standard deviation ``sigma``.
+
+    A reading ``y = x + n`` sampled every ``dt = 1/rate_hz`` with ``std(n) = sigma`` integrates to increments with
+    variance ``sigma² dt²``, which continuous white noise of PSD ``q`` gives over ``dt`` when ``q = sigma² dt``.
+    Units: ``sigma`` in m/s² gives (m/s²)²/Hz; in rad/s gives (rad/s)²/Hz. Table II: 0.6 mg and 0.05 deg/s at 100 Hz.
+    """
+    psd = np.square(np.asarray(sigma, dtype=float)) / float(rate_hz)
+    return psd if psd.ndim else float(psd)
+
+
+def _rotation_coefficients(theta_sq: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``sin θ/θ``, ``(1 − cos θ)/θ²``, ``(1 − sin θ/θ)/θ²``, ``(½ − (1 − cos θ)/θ²)/θ²`` from ``θ²`` (N,).
+
+    Elementwise, so a run's coefficients never depend on the other runs of the batch.
+    """
+    s = theta_sq
+    a = 1.0 - s / 6.0 * (1.0 - s / 20.0 * (1.0 - s / 42.0))
+    b = 0.5 - s / 24.0 * (1.0 - s / 30.0 * (1.0 - s / 56.0))
+    c = 1.0 / 6.0 - s / 120.0 * (1.0 - s / 42.0 * (1.0 - s / 72.0))
+    e = 1.0 / 24.0 - s / 720.0 * (1.0 - s / 56.0 * (1.0 - s / 90.0))
+    large = s >= _SERIES_THETA_SQ
+    if np.any(large):
+        theta = np.sqrt(s[large])
+        sin_c = np.sin(theta) / theta
+        one_minus_cos = 2.0 * np.sin(0.5 * theta) ** 2 / s[large]  # no cancellation, unlike 1 − cos θ
+        a[large] = sin_c
+        b[large] = one_minus_cos
+        c[large] = (1.0 - sin_c) / s[large]
+        e[large] = (0.5 - one_minus_cos) / s[large]
+    return a, b, c, e
+
+
+def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Cross product of component-first arrays ``(3, ...)`` (broadcasting): one call for a whole stack of products."""
+    out = np.empty(np.broadcast_shapes(u.shape, v.shape))
+    np.multiply(u[1], v[2], out=out[0])
+    out[0] -= u[2] * v[1]
+    np.multiply(u[2], v[0], out=out[1])
+    out[1] -= u[0] * v[2]
+    np.multiply(u[0], v[1], out=out[2])
+    out[2] -= u[1] * v[0]
+    return out
+
+
+@dataclass
+class CycleIntegrals:
+    """The high-speed integrals of one moderate cycle (N, 3), in the cycle-start body frame ``B(m-1)``.
+
+    alpha ``Σ Δα`` rad · beta coning rad · ups ``Σ Δυ`` m/s · scul sculling m/s · s_alpha ``∫α dt`` rad·s ·
+    s_ups ``∫υ dt`` m · scrl scrolling m.
+    """
+
+    alpha: np.ndarray
+    beta: np.ndarray
+    ups: np.ndarray
+    scul: np.ndarray
+    s_alpha: np.ndarray
+    s_ups: np.ndarray
+    scrl: np.ndarray
+
+
+def cycle_integrals(dalpha: np.ndarray, dups: np.ndarray, dt_high: float, corrections: bool = True) -> CycleIntegrals:
+    """Savage's high-speed recursions over one cycle, written as the loop over the K intervals (reference form).
+
+    dalpha, dups: bias-compensated increments (N, K, 3), rad and m/s; dt_high: ``h`` (s). ``corrections=False``
+    gives plain integration: no coning, sculling or scrolling, trapezoidal ``S_α``, ``S_υ``.
+
+    Per interval ``l`` (``α, υ, S_α, S_υ, Δv_scl`` are the values at the interval start; ``p`` marks the previous
+    increment), with ω and f linear over the intervals ``l − 1, l``, the increments are exact (derived
+    symbolically)::
+
+        Δβ     = ½ (α + Δα_p/6) × Δα
+        ΔΔv_scl = ½ [(α + Δα_p/6) × Δυ + (υ + Δυ_p/6) × Δα]
+        ΔS_α   = h (α + 5/12 Δα + 1/12 Δα_p)                          (likewise ΔS_υ)
+        ΔR_scr = h Δv_scl + h/6 α × υ − 1/6 S_α × Δυ + 1/6 S_υ × Δα
+                 + h (13/72 α × Δυ + 5/72 α × Δυ_p + 17/72 υ × Δα + 1/72 υ × Δα_p)
+                 + h (−7/720 Δα × Δυ − 13/720 Δα × Δυ_p + 17/720 Δα_p × Δυ + 1/240 Δα_p × Δυ_p)
+
+    :class:`StrapdownINS` does not call this per step: the recursions are bilinear in the increments, so it evaluates
+    them once on unit increments and applies the resulting K x K coefficient matrices (:func:`_bilinear_coefficients`).
+    """
+    h = dt_high
+    n_runs, n_steps, _ = dalpha.shape
+    alpha, ups, beta, scul, s_alpha, s_ups, scrl = (np.zeros((n_runs, 3)) for _ in range(7))
+    if n_steps >= 2:  # the previous increment the linear-rate model implies for the first interval
+        da_p, du_p = 2.0 * dalpha[:, 0] - dalpha[:, 1], 2.0 * dups[:, 0] - dups[:, 1]
+    else:  # one increment per cycle: no rate-change information, assume a constant rate
+        da_p, du_p = dalpha[:, 0], dups[:, 0]
+    for l in range(n_steps):
+        da, du = dalpha[:, l], dups[:, l]
+        if corrections:
+            scrl += (
+                h * scul
+                + h / 6.0 * np.cross(alpha, ups)
+                - np.cross(s_alpha, du) / 6.0
+                + np.cross(s_ups, da) / 6.0
+                + h * np.cross(alpha, 13.0 / 72.0 * du + 5.0 / 72.0 * du_p)
+                + h * np.cross(ups, 17.0 / 72.0 * da + 1.0 / 72.0 * da_p)
+                + h * np.cross(da, -7.0 / 720.0 * du - 13.0 / 720.0 * du_p)
+                + h * np.cross(da_p, 17.0 / 720.0 * du + 1.0 / 240.0 * du_p)
+            )
+            beta += 0.5 * np.cross(alpha + da_p / 6.0, da)
+            scul += 0.5 * (np.cross(alpha + da_p / 6.0, du) + np.cross(ups + du_p / 6.0, da))
+            s_alpha += h * (alpha + 5.0 / 12.0 * da + 1.0 / 12.0 * da_p)
+            s_ups += h * (ups + 5.0 / 12.0 * du + 1.0 / 12.0 * du_p)
+        else:
+            s_alpha += h * (alpha + 0.5 * da)
+            s_ups += h * (ups + 0.5 * du)
+        alpha += da
+        ups += du
+        da_p, du_p = da, du
+    return CycleIntegrals(alpha, beta, ups, scul, s_alpha, s_ups, scrl)
+
+
+@dataclass(frozen=True)
+class _BilinearCycle:
+    """The cycle integrals as bilinear forms of the K increments (coefficients K x K, (K,)).
+
+    ``β = Σ_ab coning_ab Δα_a × Δα_b``, ``Δv_scl = Σ_ab sculling_ab Δα_a × Δυ_b``,
+    ``ΔR_scr + (S_α × υ + α × S_υ)/6 = Σ_ab position_ab Δα_a × Δυ_b``, ``S_υ = Σ_a s_weights_a Δυ_a``.
+    """
+
+    coning: np.ndarray
+    sculling: np.ndarray
+    position: np.ndarray
+    s_weights: np.ndarray
+
+
+def _bilinear_coefficients(n_steps: int, dt_high: float, corrections: bool) -> _BilinearCycle:
+    """Evaluate :func:`cycle_integrals` on unit increments (x̂ in interval a, ŷ in interval b; x̂ × ŷ = ẑ)."""
+    a_idx, b_idx = (idx.ravel() for idx in np.meshgrid(range(n_steps), range(n_steps), indexing="ij"))
+    runs = np.arange(n_steps * n_steps)
+    unit_x, unit_y = np.zeros((runs.size, n_steps, 3)), np.zeros((runs.size, n_steps, 3))
+    unit_x[runs, a_idx, 0] = 1.0
+    unit_y[runs, b_idx, 1] = 1.0
+    # Δα = x̂ e_a + ŷ e_b: the coning quadratic form Σ_{i<j} B_ij Δα_i × Δα_j gives ẑ B_ab (a < b), −ẑ B_ba (a > b)
+    # and 0 (a = b); that antisymmetric matrix counts each pair twice, hence the ½.
+    both = unit_x + unit_y
+    coning = 0.5 * cycle_integrals(both, np.zeros_like(both), dt_high, corrections).beta[:, 2]
+    mixed = cycle_integrals(unit_x, unit_y, dt_high, corrections)
+    rot = (np.cross(mixed.s_alpha, mixed.ups) + np.cross(mixed.alpha, mixed.s_ups)) / 6.0
+    s_weights = cycle_integrals(unit_y[:n_steps], unit_y[:n_steps], dt_high, corrections).s_ups[:, 1]
+    shape = (n_steps, n_steps)
+    return _BilinearCycle(
+        coning=coning.reshape(shape),
+        sculling=mixed.scul[:, 2].reshape(shape),
+        position=(mixed.scrl + rot)[:, 2].reshape(shape),
+        s_weights=s_weights,
+    )
+
+
+def _exp_so3_rows(phi: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Eq. (7) for run-major ``phi`` (N, 3) with its Rodrigues coefficients ``a, b`` (N,): ``(N, 3, 3)``.
+
+    ``I + a [φ×] + b [φ×]² = (1 − b θ²) I + a [φ×] + b φ φᵀ``, assembled entrywise (cheaper than two batched
+    matrix products for 3x3 stacks).
+    """
+    out = (b[:, None] * phi)[:, :, None] * phi[:, None, :]
+    out.reshape(-1, 9)[:, ::4] += (1.0 - b * np.einsum("ni,ni->n", phi, phi))[:, None]
+    ax, ay, az = (a[:, None] * phi).T
+    out[:, 0, 1] -= az
+    out[:, 0, 2] += ay
+    out[:, 1, 0] += az
+    out[:, 1, 2] -= ax
+    out[:, 2, 0] -= ay
+    out[:, 2, 1] += ax
+    return out
+
+
+class StrapdownINS:
+    """Multirate strapdown INS (module docstring), batched over runs; implements :class:`navbench.protocols.Propagator`.
+
+    Parameters
+    ----------
+    imu_rate_hz, update_rate_hz
+        High-speed (IMU increment) and moderate-speed (filter) rates, Hz; their ratio ``K`` must be an integer.
+    gravity_e
+        Constant gravity in ``e`` (NED, so positive down), m/s².
+    acc_noise_psd, gyro_noise_psd
+        Accelerometer / gyro white-noise PSD, (m/s²)²/Hz and (rad/s)²/Hz; scalar or per axis (3,). Default: Table II
+        (0.6 mg and 0.05 deg/s per 100 Hz reading) through :func:`psd_from_sample_std`.
+    acc_bias_walk_psd, gyro_bias_walk_psd
+        PSD of the bias random-walk drivers ``ḃ = n_b``, (m/s³)²/Hz and (rad/s²)²/Hz (the paper gives no value;
+        0 = constant biases).
+    corrections
+        ``False``: plain integration, without coning, sculling and scrolling (for comparisons).
+    exact_rotation
+        ``False``: second-order rotation compensation ``½ α × υ`` and ``(S_α × υ + α × S_υ)/6`` instead of the exact
+        closed forms (for comparisons).
+    """
+
+    def __init__(
+        self,
+        imu_rate_hz: float = 100.0,
+        update_rate_hz: float = 50.0,
+        gravity_e: tuple[float, float, float] | np.ndarray = (0.0, 0.0, GRAVITY_LISBON),
+        acc_noise_psd: float | np.ndarray | None = None,
+        gyro_noise_psd: float | np.ndarray | None = None,
+        acc_bias_walk_psd: float | np.ndarray = 0.0,
+        gyro_bias_walk_psd: float | np.ndarray = 0.0,
+        corrections: bool = True,
+        exact_rotation: bool = True,
+    ) -> None:
+        if imu_rate_hz <= 0 or update_rate_hz <= 0:
+            raise ConfigError(f"imu_rate_hz and update_rate_hz must be > 0, got {imu_rate_hz}, {update_rate_hz}")
+        ratio = imu_rate_hz / update_rate_hz
+        if ratio < 1 or abs(ratio - round(ratio)) > 1e-9:
+            raise ConfigError(
+                f"imu_rate_hz / update_rate_hz must be a positive integer, got {imu_rate_hz} / {update_rate_hz}"
+            )
+        self.imu_rate_hz = float(imu_rate_hz)
+        self.update_rate_hz = float(update_rate_hz)
+        self.steps_per_update = int(round(ratio))
+        self.dt_high = 1.0 / self.imu_rate_hz
+        self.dt = self.steps_per_update * self.dt_high  #: s, moderate-speed interval T
+        self.gravity_e = np.asarray(gravity_e, dtype=float).reshape(3)
+        if acc_noise_psd is None:
+            acc_noise_psd = psd_from_sample_std(0.6 * MG, 100.0)
+        if gyro_noise_psd is None:
+            gyro_noise_psd = psd_from_sample_std(0.05 * DEG_PER_S, 100.0)
+        self.psd = {
+            name: np.broadcast_to(np.asarray(value, dtype=float), (3,)).copy()
+            for name, value in (
+                ("acc_noise", acc_noise_psd),
+                ("gyro_noise", gyro_noise_psd),
+                ("acc_bias_walk", acc_bias_walk_psd),
+                ("gyro_bias_walk", gyro_bias_walk_psd),
+            )
+        }
+        for name, value in self.psd.items():
+            if np.any(value < 0) or not np.all(np.isfinite(value)):
+                raise ConfigError(f"{name} PSD must be finite and >= 0, got {value}")
+            value.flags.writeable = False
+        self.corrections = bool(corrections)
+        self.exact_rotation = bool(exact_rotation)
+        self._cycle = _bilinear_coefficients(self.steps_per_update, self.dt_high, self.corrections)
+        self._identity = np.eye(3)
+        self._identity.flags.writeable = False
+        self._neg_identity = -np.eye(3)
+        self._neg_identity.flags.writeable = False
+
+    def __repr__(self) -> str:
+        return (
+            f"StrapdownINS(imu_rate_hz={self.imu_rate_hz:g}, update_rate_hz={self.update_rate_hz:g}, "
+            f"corrections={self.corrections}, exact_rotation={self.exact_rotation})"
+        )
+
+    # -- propagation ---------------------------------------------------------------------------------------------
+
+    def propagate(self, nav: NavState, dtheta_b: np.ndarray, dvel_b: np.ndarray) -> tuple[NavState, ImuStep]:
+        """Advance ``nav`` (N runs) over one moderate cycle; returns the new state and what the INS saw.
+
+        dtheta_b (N, K, 3) rad, dvel_b (N, K, 3) m/s: raw increments (bias not removed), K = ``steps_per_update``.
+        ``nav`` is not modified. The returned :class:`ImuStep` has the mean bias-compensated rate ``α/T`` and specific
+        force ``υ/T`` (N, 3).
+        """
+        n_runs, n_steps = nav.n_runs, self.steps_per_update
+        dtheta_b = np.asarray(dtheta_b, dtype=float)
+        dvel_b = np.asarray(dvel_b, dtype=float)
+        if dtheta_b.shape != (n_runs, n_steps, 3) or dvel_b.shape != (n_runs, n_steps, 3):
+            raise ValueError(
+                f"increments must have shape (n_runs, K, 3) = {(n_runs, n_steps, 3)}; "
+                f"got dtheta_b {dtheta_b.shape}, dvel_b {dvel_b.shape}"
+            )
+        h, T = self.dt_high, self.dt
+        # Bias compensation (paper eqs. 1–2) into one component-first (2, 3, K, N) array [Δα, Δυ], so that every
+        # vector operation below runs on contiguous rows.
+        inc = np.empty((2, 3, n_steps, n_runs))
+        np.subtract(dtheta_b.transpose(2, 1, 0), (h * nav.bias_gyro_b).T[:, None, :], out=inc[0])
+        np.subtract(dvel_b.transpose(2, 1, 0), (h * nav.bias_acc_b).T[:, None, :], out=inc[1])
+        dalpha, dups = inc
+        alpha, ups = inc.sum(axis=2)
+
+        # All cross products of the cycle in one call: Δα_a × (Σ_b C_ab Δ·_b) for the coning, sculling and position
+        # forms of _BilinearCycle, and Δα_a × υ, summed over a.
+        cyc = self._cycle
+        right = np.empty((3, 4, n_steps, n_runs))
+        np.matmul(cyc.coning, dalpha, out=right[:, 0])
+        np.matmul(cyc.sculling, dups, out=right[:, 1])
+        np.matmul(cyc.position, dups, out=right[:, 2])
+        right[:, 3] = ups[:, None, :]
+        beta, scul, r_bilinear, a_x_u = _cross(dalpha[:, None], right).sum(axis=2).transpose(1, 0, 2)
+        s_ups = cyc.s_weights @ dups
+        phi = alpha + beta
+
+        # Rodrigues coefficients of φ (eq. 7) and rotation-compensation coefficients of θ = |α|, in one call.
+        theta_sq = np.stack((np.einsum("in,in->n", phi, phi), np.einsum("in,in->n", alpha, alpha)))
+        coef_a, coef_b, coef_c, coef_e = _rotation_coefficients(theta_sq)
+        if self.exact_rotation:
+            a_x_a_x_u = alpha * np.einsum("in,in->n", alpha, ups) - ups * theta_sq[1]  # α × (α × υ)
+            dv_sf = ups + coef_b[1] * a_x_u + coef_c[1] * a_x_a_x_u + scul
+            dr_sf = s_ups + r_bilinear + T * ((coef_c[1] - 1.0 / 6.0) * a_x_u + coef_e[1] * a_x_a_x_u)
+        else:
+            dv_sf = ups + 0.5 * a_x_u + scul
+            dr_sf = s_ups + r_bilinear
+
+        # Into e with the cycle-start attitude: one batched product for both vectors, (N, 3, 3) @ (N, 3, 2).
+        mat0 = nav.mat_eb
+        both_e = mat0 @ np.stack((dv_sf, dr_sf), axis=-1).transpose(1, 0, 2)
+        vel_e = nav.vel_e + both_e[..., 0] + self.gravity_e * T
+        pos_e = nav.pos_e + nav.vel_e * T + (0.5 * T * T) * self.gravity_e + both_e[..., 1]
+
+        mat = mat0 @ _exp_so3_rows(phi.T, coef_a[0], coef_b[0])
+        # One Newton–Schulz step R (3I − RᵀR)/2 every cycle keeps RᵀR − I at rounding level (it squares the error).
+        mat = mat @ (1.5 * self._identity - 0.5 * (mat.transpose(0, 2, 1) @ mat))
+
+        new = NavState(pos_e, vel_e, mat, nav.bias_acc_b.copy(), nav.bias_gyro_b.copy())
+        imu = ImuStep(dtheta_b, dvel_b, alpha.T / T, ups.T / T, T)
+        return new, imu
+
+    # -- error model ---------------------------------------------------------------------------------------------
+
+    def error_model(self, nav: NavState, imu: ImuStep) -> ErrorModel:
+        """Continuous-time error dynamics, paper eq. (3), in block form over the base error blocks.
+
+        ``nav`` is the estimate at the *end* of the cycle ``imu`` describes (what :meth:`propagate` returned).
+        R̂ and the specific force are taken at mid-cycle, ``R̂(t_m − T/2) ≈ R̂_m (I − ½[α×])`` with ``α = ω̄ T``, so
+        that ``Φ = expm(F T)`` is second-order accurate (midpoint rule) rather than first-order.
+
+        Derivation (errors estimate − truth; ``R̃ = R̂ Rᵀ ≈ I + [δλ×]``; compensated readings ``f̂ = f_raw − b̂_a =
+        f − δb_a + n_a``, ``ω̂ = ω − δb_ω + n_ω`` with ``f_raw = f + b_a + n_a``; truth ``ṗ = v``, ``v̇ = R f + g``,
+        ``Ṙ = R [ω×]``, ``ḃ = n_b``; the INS integrates the same equations with hats)::
+
+            δṗ = v̂ − v = δv
+            δv̇ = R̂ f̂ − R f = (I + [δλ×]) R (f − δb_a + n_a) − R f ≈ [δλ×] R̂ f̂ − R̂ δb_a + R̂ n_a
+               = −[(R̂ f̂)×] δλ − R̂ δb_a + R̂ n_a
+            R̃̇ = R̂ [ω̂×] Rᵀ − R̂ [ω×] Rᵀ = R̂ [(ω̂ − ω)×] R̂ᵀ R̃ = [R̂ (−δb_ω + n_ω) ×] R̃
+               ⇒ δλ̇ = −R̂ δb_ω + R̂ n_ω
+            δḃ = 0 − ḃ = −n_b
+
+        Returns F blocks ``(pos, vel) = I``, ``(vel, att) = −[(R̂ f̂)×]``, ``(vel, bias_acc) = (att, bias_gyro) = −R̂``;
+        G blocks ``(vel, acc_noise) = (att, gyro_noise) = R̂``, ``(bias_*, *_bias_walk) = −I``; ``psd`` per noise (3,).
+        Arrays are read-only and may be shared between blocks.
+        """
+        alpha = imu.omega_b * imu.dt
+        mat_mid = nav.mat_eb - 0.5 * (nav.mat_eb @ skew(alpha))
+        force_e = np.einsum("nij,nj->ni", mat_mid, imu.specific_force_b)
+        neg_mat = -mat_mid
+        neg_force_x = -skew(force_e)
+        for arr in (mat_mid, neg_mat, neg_force_x):
+            arr.flags.writeable = False
+        F = {
+            ("pos", "vel"): self._identity,
+            ("vel", "att"): neg_force_x,
+            ("vel", "bias_acc"): neg_mat,
+            ("att", "bias_gyro"): neg_mat,
+        }
+        G = {
+            ("vel", "acc_noise"): mat_mid,
+            ("att", "gyro_noise"): mat_mid,
+            ("bias_acc", "acc_bias_walk"): self._neg_identity,
+            ("bias_gyro", "gyro_bias_walk"): self._neg_identity,
+        }
+        return ErrorModel(F=F, G=G, psd=dict(self.psd))
