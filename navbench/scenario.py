@@ -21,7 +21,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from navbench.config import Field, check_factory_table, check_table, check_value, content_hash, load_toml
+from navbench.config import (
+    Field,
+    check_factory_table,
+    check_table,
+    check_value,
+    check_windows,
+    content_hash,
+    load_toml,
+)
 from navbench.errors import ConfigError
 
 SCENARIO_FIELDS = {
@@ -33,7 +41,7 @@ SCENARIO_FIELDS = {
 }
 TRUTH_FIELDS = {
     "plant": Field(str, "infante"),
-    "integrator_rate_hz": Field(float, 400.0, minimum=100.0, maximum=100000.0),
+    "integrator_rate_hz": Field(float, 100.0, minimum=100.0, maximum=100000.0),
     "mission": Field(dict, {}),
     "current": Field(dict, {}),
 }
@@ -84,9 +92,15 @@ def resolve_scenario(raw: Mapping[str, Any], registry, source: str = "") -> Scen
 
     truth = check_table("truth", raw.get("truth", {}), TRUTH_FIELDS)
     plant = registry.get("plant", truth["plant"]) if registry is not None else None
-    mission_factory = getattr(plant.obj, "mission_factory", None) if plant is not None else None
-    if mission_factory is not None:
-        truth["mission"] = check_factory_table("truth.mission", truth["mission"], mission_factory)
+    mission_type = getattr(plant.obj, "mission_type", None) if plant is not None else None
+    if mission_type is None and plant is not None:
+        raise ConfigError(f"truth.plant = {truth['plant']!r}: this plant cannot generate a truth trajectory "
+                          "(it has no mission_type()/fly())")
+    if mission_type is not None:
+        mission = check_factory_table("truth.mission", truth["mission"], mission_type())
+        if "duration_s" in mission:
+            raise ConfigError("truth.mission.duration_s: set the duration in scenario.duration_s")
+        truth["mission"] = mission
     current = check_table("truth.current", truth["current"], CURRENT_FIELDS)
     if current["speed_mps"] > 0.0 and not (0.0 <= current["start_s"] < current["end_s"] <= duration):
         raise ConfigError(
@@ -114,8 +128,6 @@ def resolve_scenario(raw: Mapping[str, Any], registry, source: str = "") -> Scen
             check_factory_table(f"sensors.{sensor_id}", table, factory) if factory is not None else dict(table)
         )
         if "outages_s" in sensors[sensor_id]:
-            from navbench.config import check_windows
-
             sensors[sensor_id]["outages_s"] = check_windows(
                 f"sensors.{sensor_id}.outages_s", sensors[sensor_id]["outages_s"], 0.0, duration
             )

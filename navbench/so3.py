@@ -38,12 +38,25 @@ def _rodrigues_coefficients(theta_sq: np.ndarray) -> tuple[np.ndarray, np.ndarra
 
 
 def exp_so3(rotvec: np.ndarray) -> np.ndarray:
-    """Rotation matrix of a rotation vector, paper eq. (7). ``(..., 3) -> (..., 3, 3)``."""
+    """Rotation matrix of a rotation vector, paper eq. (7). ``(..., 3) -> (..., 3, 3)``.
+
+    Assembled as ``(1 − b θ²) I + a [ξ×] + b ξ ξᵀ`` (``[ξ×]² = ξξᵀ − θ² I``), cheaper than matrix products of 3x3 stacks.
+    """
     rotvec = np.asarray(rotvec, dtype=float)
     theta_sq = np.einsum("...i,...i->...", rotvec, rotvec)
     a, b = _rodrigues_coefficients(theta_sq)
-    k = skew(rotvec)
-    return np.eye(3) + a[..., None, None] * k + b[..., None, None] * (k @ k)
+    out = (b[..., None] * rotvec)[..., :, None] * rotvec[..., None, :]
+    diag = 1.0 - b * theta_sq
+    for i in range(3):
+        out[..., i, i] += diag
+    ax, ay, az = (a[..., None] * rotvec)[..., 0], (a[..., None] * rotvec)[..., 1], (a[..., None] * rotvec)[..., 2]
+    out[..., 0, 1] -= az
+    out[..., 0, 2] += ay
+    out[..., 1, 0] += az
+    out[..., 1, 2] -= ax
+    out[..., 2, 0] -= ay
+    out[..., 2, 1] += ax
+    return out
 
 
 def log_so3(mat: np.ndarray) -> np.ndarray:
@@ -83,18 +96,20 @@ def orthonormalize(mat: np.ndarray) -> np.ndarray:
     """Nearest rotation matrix (polar decomposition) of a nearly orthonormal ``(..., 3, 3)`` matrix.
 
     One Newton–Schulz step ``R (3I − RᵀR) / 2`` squares the orthogonality error, which is what a strapdown
-    mechanisation needs after each closed-form update (errors ~1e-15 stay ~1e-15). For a far-from-orthonormal input
-    it falls back to the SVD.
+    mechanisation needs after each closed-form update (errors ~1e-15 stay ~1e-15). Matrices far from orthonormal
+    (error > 1e-3) go through the SVD instead; the choice is made per matrix, so a batch's results never depend on
+    its other members.
     """
     mat = np.asarray(mat, dtype=float)
     gram = np.swapaxes(mat, -1, -2) @ mat
-    err = np.max(np.abs(gram - np.eye(3)))
-    if err < 1e-3:
-        return 0.5 * mat @ (3.0 * np.eye(3) - gram)
-    u, _, vt = np.linalg.svd(mat)
-    det = np.linalg.det(u @ vt)
-    u[..., :, 2] *= np.sign(det)[..., None]
-    return u @ vt
+    out = 0.5 * mat @ (3.0 * np.eye(3) - gram)
+    far = np.max(np.abs(gram - np.eye(3)), axis=(-2, -1)) >= 1e-3
+    if np.any(far):
+        u, _, vt = np.linalg.svd(mat[far])
+        det = np.linalg.det(u @ vt)
+        u[..., :, 2] *= np.sign(det)[..., None]
+        out[far] = u @ vt
+    return out
 
 
 def euler_from_mat(mat_eb: np.ndarray) -> np.ndarray:

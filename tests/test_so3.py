@@ -61,6 +61,10 @@ def test_orthonormalize_projects_onto_so3():
     assert np.max(np.abs(out - mats)) < 1e-5  # stays at the nearest rotation, within the noise size
     far = mats * 1.5  # far from orthonormal: SVD path
     np.testing.assert_allclose(so3.orthonormalize(far), mats, atol=1e-12)
+    # The path is chosen per matrix: a far-off member does not change the others' results.
+    mixed = noisy.copy()
+    mixed[0] = far[0]
+    np.testing.assert_array_equal(so3.orthonormalize(mixed)[1:], out[1:])
 
 
 def test_euler_round_trip_and_scipy_convention():

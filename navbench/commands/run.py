@@ -1,0 +1,64 @@
+"""``navbench run FILE --strategy ID --runs N [--seed S] --out DIR``: one strategy of a scenario, one batch."""
+
+from __future__ import annotations
+
+import argparse
+
+from navbench.commands import load_registry
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    parser = subparsers.add_parser(
+        "run", help="run one strategy of a scenario file over N Monte Carlo runs",
+        description="Run one strategy over N Monte Carlo runs of a scenario and write its dataset and run table.",
+    )
+    parser.add_argument("file", help="scenario (or matrix) TOML file")
+    parser.add_argument("--strategy", required=True, help="strategy id (see 'navbench plugins --kind strategy')")
+    parser.add_argument("--runs", type=int, default=10, help="number of Monte Carlo runs (default 10)")
+    parser.add_argument("--seed", type=int, default=None, help="master seed (default: the file's matrix.seed or 0)")
+    parser.add_argument("--out", required=True, help="output directory (created)")
+    parser.add_argument("--output-rate", type=float, default=10.0, help="recorded output rate, Hz (default 10)")
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    import json
+    import time
+    from pathlib import Path
+
+    from navbench.errors import ConfigError
+    from navbench.metrics import run_summary
+    from navbench.pipeline import run_strategy
+    from navbench.results import batch_to_dataset, write_atomic
+    from navbench.scenario import load_scenario
+    from navbench.strategy import resolve_strategy
+
+    if args.runs < 1:
+        raise ConfigError(f"--runs = {args.runs}: must be >= 1")
+    if args.output_rate <= 0:
+        raise ConfigError(f"--output-rate = {args.output_rate}: must be > 0")
+    registry = load_registry(args)
+    scenario, raw = load_scenario(args.file, registry)
+    strategy = resolve_strategy(args.strategy, registry, raw.get("strategies"))
+    seed = args.seed if args.seed is not None else int(raw.get("matrix", {}).get("seed", 0))
+    if seed < 0:
+        raise ConfigError(f"--seed = {seed}: must be >= 0")
+
+    start = time.perf_counter()
+    result = run_strategy(scenario, strategy, registry, tuple(range(args.runs)), seed, args.output_rate)
+    wall_s = time.perf_counter() - start
+    ds = batch_to_dataset(result, {"scenario": scenario.name, "scenario_key": scenario.key, "seed": seed,
+                                   "strategy_config": json.dumps(strategy.to_dict())})
+    out = Path(args.out)
+    write_atomic(ds, out / f"{strategy.id}.nc")
+    outages = scenario.data["sensors"].get("usbl", {}).get("outages_s", [])
+    table = run_summary(ds, outages)
+    table.insert(0, "strategy", strategy.id)
+    tmp = out / f".{strategy.id}.runs.csv.tmp"
+    table.to_csv(tmp, index=False)
+    tmp.replace(out / f"{strategy.id}.runs.csv")
+    n_div = int(table["diverged"].sum())
+    print(f"{strategy.id}: {args.runs} runs in {wall_s:.1f} s; position RMS (t >= 30 s) mean "
+          f"{table['pos_rms_m'].mean():.3f} m; yaw RMS {table['yaw_rms_deg'].mean():.3f} deg; diverged {n_div}")
+    print(f"wrote {out / (strategy.id + '.nc')} and {out / (strategy.id + '.runs.csv')}")
+    return 0

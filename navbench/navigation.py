@@ -1,0 +1,254 @@
+"""The navigation system: one strategy stepped over a batch of Monte Carlo runs, all runs in lockstep.
+
+Per filter step k (moderate rate, e.g. 50 Hz)::
+
+    INS propagate (K raw IMU increments)  →  error models (INS eq. 3 + extra-state rows from stateful sources)
+    →  covariance prediction  →  each aiding source in strategy order: residual → (correlated) update
+    →  direct-feedback correction (paper eq. 7 and below) of the INS and of the sources' own states  →  reset
+
+Components are composed once, before the loop (hooks never run inside it). Outputs are recorded at
+``output_rate_hz`` as float32: errors against the truth, the filter's 1σ, NEES of the full error state, NIS per
+aiding source, and each source's own diagnostics.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from navbench import so3
+from navbench.ekf import ErrorStateEKF
+from navbench.protocols import (
+    BASE_ERROR_BLOCKS,
+    ErrorLayout,
+    NavState,
+    RunSetup,
+    SensorData,
+    StatefulAidingSource,
+    StepContext,
+    Truth,
+)
+from navbench.rng import RunStreams
+from navbench.scenario import Scenario
+from navbench.strategy import Strategy
+from navbench.units import DEG
+
+
+@dataclass
+class BatchResult:
+    """Recorded outputs of one batch: arrays ``(N, T_out, ...)`` float32 unless noted.
+
+    time_s (T_out,) · pos_err, vel_err (e frame), att_err (δλ, e frame, rad), euler_err (roll, pitch, yaw, rad) ·
+    pos_sd, vel_sd, att_sd (filter 1σ) · nees (N, T_out) · nis {source: (N, T_out)} (NaN where no update) ·
+    diagnostics {name: (N, T_out, ...)} from the sources · diverged (N,) bool · diverged_at_s (N,) (NaN if never) ·
+    dof_nees (int) · dof_nis {source: (N, T_out)} residual rows used.
+    """
+
+    time_s: np.ndarray
+    runs: tuple[int, ...]
+    arrays: dict[str, np.ndarray]
+    nis: dict[str, np.ndarray]
+    nis_dof: dict[str, np.ndarray]
+    diverged: np.ndarray
+    diverged_at_s: np.ndarray
+    nees_dof: int
+    attrs: dict[str, Any] = field(default_factory=dict)
+
+
+def measure_sensors(scenario: Scenario, truth: Truth, streams: RunStreams, registry) -> dict[str, SensorData]:
+    """Every sensor of the scenario, measured for the batch (noise from each run's own streams)."""
+    out = {}
+    for sensor_id, params in scenario.data["sensors"].items():
+        sensor = registry.create("sensor", sensor_id, **params)
+        out[sensor_id] = sensor.measure(truth, streams)
+    return out
+
+
+def initial_nav_state(scenario: Scenario, truth: Truth, streams: RunStreams) -> tuple[NavState, np.ndarray]:
+    """The filter's initial estimate: truth at t = 0 plus Table III errors (stream ``init``); biases start at zero.
+
+    Returns the nav state and the 1σ of the base error blocks' initial errors (15,) — the biases' 1σ is filled in by
+    the caller from the IMU's specification.
+    """
+    spec = scenario.data["initial_error"]
+    n = streams.n_runs
+    draws = streams.normal("init", (9,))
+    pos_sd, vel_sd, att_sd = spec["pos_sd_m"], spec["vel_sd_mps"], spec["att_sd_deg"] * DEG
+    d_pos = pos_sd * draws[:, 0:3]
+    d_vel = vel_sd * draws[:, 3:6]
+    d_att = att_sd * draws[:, 6:9]
+    nav = NavState(
+        pos_e=truth.pos_e[0] + d_pos,
+        vel_e=truth.vel_e[0] + d_vel,
+        # R̂ = R̃(δλ) R  (paper eq. 6)
+        mat_eb=so3.exp_so3(d_att) @ truth.mat_eb[0],
+        bias_acc_b=np.zeros((n, 3)),
+        bias_gyro_b=np.zeros((n, 3)),
+    )
+    sd = np.concatenate([np.full(3, pos_sd), np.full(3, vel_sd), np.full(3, att_sd), np.zeros(6)])
+    return nav, sd
+
+
+def apply_correction(nav: NavState, dx: Mapping[str, np.ndarray]) -> None:
+    """Direct feedback, paper eq. (7) and below: R̂⁺ = R̃ᵀ(δλ̂) R̂⁻, p̂⁺ = p̂⁻ − δp̂, … (in place)."""
+    nav.pos_e -= dx["pos"]
+    nav.vel_e -= dx["vel"]
+    nav.mat_eb = so3.exp_so3(-dx["att"]) @ nav.mat_eb  # R̃ᵀ(δλ) = R̃(−δλ)
+    nav.bias_acc_b -= dx["bias_acc"]
+    nav.bias_gyro_b -= dx["bias_gyro"]
+
+
+class NavigationSystem:
+    """One strategy composed for one batch of runs. Build it, then :meth:`run`."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        strategy: Strategy,
+        truth: Truth,
+        streams: RunStreams,
+        registry,
+        output_rate_hz: float = 10.0,
+    ):
+        self.scenario, self.strategy, self.truth, self.streams = scenario, strategy, truth, streams
+        sc = scenario.data["scenario"]
+        self.steps_per_update = int(round(sc["imu_rate_hz"] / sc["filter_rate_hz"]))
+        self.dt = 1.0 / sc["filter_rate_hz"]
+        self.n_steps = int(round(sc["duration_s"] * sc["filter_rate_hz"]))
+        self.record_every = max(1, int(round(sc["filter_rate_hz"] / output_rate_hz)))
+
+        self.sensors = measure_sensors(scenario, truth, streams, registry)
+        imu = self.sensors.get("imu")
+        if imu is None:
+            raise ValueError("the scenario has no [sensors.imu] table: every strategy needs the IMU")
+        self.imu = imu
+
+        imu_spec = registry.create("sensor", "imu", **scenario.data["sensors"]["imu"])
+        prop_params = dict(strategy.propagator.params)
+        prop_params.setdefault("imu_rate_hz", sc["imu_rate_hz"])
+        prop_params.setdefault("update_rate_hz", sc["filter_rate_hz"])
+        noise = imu_spec.noise  # the filter's noise model is matched to the simulated IMU unless overridden
+        dt_imu = 1.0 / sc["imu_rate_hz"]
+        prop_params.setdefault("acc_noise_psd", noise.acc_noise_psd(dt_imu))
+        prop_params.setdefault("gyro_noise_psd", noise.gyro_noise_psd(dt_imu))
+        prop_params.setdefault("acc_bias_walk_psd", noise.acc_bias_walk_psd)
+        prop_params.setdefault("gyro_bias_walk_psd", noise.gyro_bias_walk_psd)
+        self.propagator = registry.create("propagator", strategy.propagator.id, **prop_params)
+
+        setup = RunSetup(streams.n_runs, streams, scenario.data, registry, self.propagator)
+        self.sources = [registry.create("aiding", spec.id, setup=setup, **spec.params) for spec in strategy.aiding]
+        extra = tuple(block for src in self.sources for block in getattr(src, "extra_states", ()))
+        self.layout = ErrorLayout(BASE_ERROR_BLOCKS).extended(extra)
+        self.stateful = [s for s in self.sources if isinstance(s, StatefulAidingSource) and s.extra_states]
+
+        self.nav, base_sd = initial_nav_state(scenario, truth, streams)
+        base_sd[9:12] = noise.acc_bias_sd
+        base_sd[12:15] = noise.gyro_bias_sd
+        n, size = streams.n_runs, self.layout.size
+        P0 = np.zeros((n, size, size))
+        P0[:, :15, :15] = np.diag(base_sd**2)
+        for src in self.stateful:
+            for (row, col), cov in src.initial_covariance(self.nav).items():
+                rs, cs = self.layout.slice(row), self.layout.slice(col)
+                P0[:, rs, cs] = cov
+                P0[:, cs, rs] = np.swapaxes(cov, -1, -2)
+        self.ekf = ErrorStateEKF(self.layout, P0)
+
+    # ---------------------------------------------------------------------------------------------------------------
+    def _true_error(self, k: int, i_imu: int) -> dict[str, np.ndarray]:
+        """Estimate − truth at filter step k (IMU sample index i_imu), per error block."""
+        truth, nav = self.truth, self.nav
+        err = {
+            "pos": nav.pos_e - truth.pos_e[i_imu],
+            "vel": nav.vel_e - truth.vel_e[i_imu],
+            "att": so3.log_so3(nav.mat_eb @ truth.mat_eb[i_imu].T),
+            "bias_acc": nav.bias_acc_b - self.imu.truth["bias_acc_b"][:, max(i_imu - 1, 0)],
+            "bias_gyro": nav.bias_gyro_b - self.imu.truth["bias_gyro_b"][:, max(i_imu - 1, 0)],
+        }
+        for src in self.stateful:
+            err.update(src.error_against_truth(truth, i_imu))
+        return err
+
+    def run(self) -> BatchResult:
+        n, layout, truth = self.streams.n_runs, self.layout, self.truth
+        n_out = self.n_steps // self.record_every + 1
+        time_out = np.arange(n_out) * self.record_every * self.dt
+        arrays = {
+            name: np.full((n, n_out, 3), np.nan, dtype=np.float32)
+            for name in ("pos_err", "vel_err", "att_err", "euler_err", "pos_sd", "vel_sd", "att_sd")
+        }
+        arrays["nees"] = np.full((n, n_out), np.nan, dtype=np.float32)
+        nis = {src.name: np.full((n, n_out), np.nan, dtype=np.float32) for src in self.sources}
+        nis_dof = {src.name: np.zeros((n, n_out), dtype=np.int16) for src in self.sources}
+        diagnostics: dict[str, np.ndarray] = {}
+        diverged_at = np.full(n, np.nan)
+
+        def record(j: int, k: int) -> None:
+            i_imu = k * self.steps_per_update
+            err = self._true_error(k, i_imu)
+            arrays["pos_err"][:, j] = err["pos"]
+            arrays["vel_err"][:, j] = err["vel"]
+            arrays["att_err"][:, j] = err["att"]
+            arrays["euler_err"][:, j] = so3.angle_wrap(
+                so3.euler_from_mat(self.nav.mat_eb) - so3.euler_from_mat(truth.mat_eb[i_imu])
+            )
+            P = self.ekf.P
+            diag = np.sqrt(np.clip(np.diagonal(P, axis1=1, axis2=2), 0.0, None))
+            arrays["pos_sd"][:, j] = diag[:, 0:3]
+            arrays["vel_sd"][:, j] = diag[:, 3:6]
+            arrays["att_sd"][:, j] = diag[:, 6:9]
+            dx = np.concatenate([err[name] for name in layout.names], axis=1)
+            ok = ~self.ekf.diverged
+            if np.any(ok):
+                sol = np.linalg.solve(P[ok], dx[ok][..., None])[..., 0]
+                arrays["nees"][ok, j] = np.einsum("ni,ni->n", dx[ok], sol)
+            for src in self.sources:
+                for name, value in getattr(src, "diagnostics", lambda _t, _i: {})(truth, i_imu).items():
+                    if name not in diagnostics:
+                        diagnostics[name] = np.full((n, n_out) + value.shape[1:], np.nan, dtype=np.float32)
+                    diagnostics[name][:, j] = value
+
+        record(0, 0)
+        imu_vals = self.imu.values
+        dtheta_all, dvel_all = imu_vals["dtheta_b"], imu_vals["dvel_b"]
+        K = self.steps_per_update
+        for k in range(1, self.n_steps + 1):
+            i0, i1 = (k - 1) * K, k * K
+            self.nav, imu_step = self.propagator.propagate(self.nav, dtheta_all[:, i0:i1], dvel_all[:, i0:i1])
+            ctx = StepContext(k, k * self.dt, self.nav, imu_step, self.sensors, layout)
+            models = [self.propagator.error_model(self.nav, imu_step)]
+            models.extend(src.propagate(ctx) for src in self.stateful)
+            self.ekf.predict(models, self.dt)
+            j = k // self.record_every if k % self.record_every == 0 else -1
+            for src in self.sources:
+                result = src.residual(ctx)
+                if result is None:
+                    continue
+                stats = self.ekf.update(result)
+                if j >= 0:
+                    nis[src.name][:, j] = stats.nis
+                    nis_dof[src.name][:, j] = np.where(stats.applied, result.z.shape[1], 0)
+            dx = self.ekf.reset()
+            apply_correction(self.nav, dx)
+            for src in self.stateful:
+                src.correct({b: dx[b] for b, _ in src.extra_states}, ctx)
+            newly = self.ekf.diverged & np.isnan(diverged_at)
+            diverged_at[newly] = k * self.dt
+            if j >= 0:
+                record(j, k)
+
+        arrays.update(diagnostics)
+        return BatchResult(
+            time_s=time_out,
+            runs=self.streams.runs,
+            arrays=arrays,
+            nis=nis,
+            nis_dof=nis_dof,
+            diverged=self.ekf.diverged.copy(),
+            diverged_at_s=diverged_at,
+            nees_dof=layout.size,
+            attrs={"strategy": self.strategy.id, "layout": list(layout.blocks)},
+        )

@@ -1,0 +1,73 @@
+"""Tightly-coupled inverted-USBL aiding ``usbl_tight`` (paper §III-A, eq. 8 and the line after it).
+
+Each receiver ``i`` at ``b_i`` (body frame, relative to the IMU) sees the transponder ``s`` (earth frame) along
+``ρ_i = s − p − R b_i``. With ``p = p̂ − δp`` and ``R = R̃ᵀ(δλ) R̂ ≈ (I − [δλ×]) R̂``,
+
+    ρ_i ≈ s − p̂ + δp − R̂ b_i − [R̂ b_i ×] δλ,
+
+so the range ``r_i = |ρ_i|`` linearises about ``ρ̂_i = s − p̂ − R̂ b_i`` with the unit vector ``u_i = ρ̂_i / r̂_i`` as
+
+    r_i − r̂_i ≈ u_iᵀ δp − u_iᵀ [R̂ b_i ×] δλ.
+
+The residual is ``z = measured − predicted`` for the four ranges and the six range differences of arrival
+``rdoa_ij = r_i − r_j`` (pairs of :func:`navbench_usbl.geometry.receiver_pairs`), whose Jacobian rows are the
+differences of the range rows. The measurement covariance is the one the ``usbl`` sensor generates its noise with
+(``measurement_covariance()``), so the filter's R is consistent with the data by construction.
+
+Optional chi-square innovation gating (off by default): a run whose NIS exceeds the ``gate_probability`` quantile is
+skipped at that fix (the filter counts rejections per source and run).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.stats import chi2
+
+from navbench.errors import ConfigError
+from navbench.protocols import AidingResult, RunSetup, StepContext
+from navbench_usbl import geometry
+
+
+class UsblTightAiding:
+    """Tightly-coupled USBL ranges + RDOA to one transponder (residuals of 10 rows at each 1 Hz fix)."""
+
+    extra_states: tuple[tuple[str, int], ...] = ()
+
+    def __init__(self, setup: RunSetup, sensor: str = "usbl", gate_probability: float = 0.0, name: str = "usbl_tight"):
+        if not 0.0 <= gate_probability < 1.0:
+            raise ConfigError(f"aiding.usbl_tight.gate_probability = {gate_probability!r}: must be in [0, 1) "
+                              "(0 disables gating)")
+        params = setup.scenario["sensors"].get(sensor)
+        if params is None:
+            raise ConfigError(f"aiding usbl_tight needs a [sensors.{sensor}] table in the scenario")
+        self.name = name
+        self.sensor_id = sensor
+        usbl = setup.registry.create("sensor", sensor, **params)
+        self.transponder_e = usbl.transponder_e
+        self.receivers_b = usbl.receivers_b
+        self.R = np.asarray(usbl.measurement_covariance(), dtype=float)
+        if np.linalg.matrix_rank(self.R) < self.R.shape[0]:
+            raise ConfigError(f"sensors.{sensor}.noise_model = {usbl.noise_model!r}: gives a singular covariance; "
+                              "aiding usbl_tight supports noise_model = 'independent'")
+        # rows of [ranges; rdoa] = D_full @ ranges
+        self.rows = np.vstack([np.eye(len(self.receivers_b)), geometry.difference_matrix(len(self.receivers_b))])
+        self.gate = chi2.ppf(gate_probability, self.R.shape[0]) if gate_probability > 0.0 else np.inf
+
+    def residual(self, ctx: StepContext) -> AidingResult | None:
+        data = ctx.sensors[self.sensor_id]
+        s = data.sample_at(ctx.time_s)
+        if s is None:
+            return None
+        valid = data.valid[:, s].copy()
+        if not np.any(valid):
+            return None
+        nav = ctx.nav
+        ranges = geometry.ranges(self.transponder_e, nav.pos_e, nav.mat_eb, self.receivers_b)
+        h_pos, h_att = geometry.range_jacobians(self.transponder_e, nav.pos_e, nav.mat_eb, self.receivers_b)
+        measured = np.concatenate([data.values["range_m"][:, s], data.values["rdoa_m"][:, s]], axis=1)
+        z = measured - ranges @ self.rows.T
+        H = {"pos": self.rows @ h_pos, "att": self.rows @ h_att}
+        valid &= np.all(np.isfinite(z), axis=1)
+        n = z.shape[0]
+        R = np.broadcast_to(self.R, (n, *self.R.shape))
+        return AidingResult(z=np.where(valid[:, None], z, 0.0), H=H, R=R, valid=valid, gate=self.gate)

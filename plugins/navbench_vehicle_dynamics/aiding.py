@@ -1,0 +1,235 @@
+"""Embedded vehicle-dynamics aiding ``vehicle_dynamics`` (paper §IV, eqs. 12–20, Remark 1).
+
+The source owns one extra error-state block, ``omega`` (``δω = ω̂ − ω``, b frame, rad/s): its own angular-velocity
+estimate ω̂, propagated by RK4 integration of the run's *perturbed* model ``ω̇ = f_ω(ω, v_b, R, f_ctrl)`` (eq. 12), with
+``v̂_b = R̂ᵀ v̂_e`` and ``R̂`` from the INS and the measured actuators ``f_ctrl``. The filter's model knows no current.
+
+Residuals at each filter step (``K`` IMU samples of ``dt_h`` per step ``dt = K dt_h``; bars are means over the step):
+
+* ``z_ω = ω̄_r − ω̂`` (eq. 18), with the bias-compensated gyro rate ``ω̄_r = ω − δb_ω + n̄_ω`` (eq. 2):
+  ``z_ω = −δω − δb_ω + n̄_ω``.
+* ``z_v = f_v(ω̂, v̂_b, R̂, f_ctrl) − v̂̇_b`` (eq. 19) with the accelerometer-derived ``v̂̇_b = ā_r − ω̄_r × v̂_b + R̂ᵀ g``
+  (eq. 1 solved for v̇_b). Using ``a_r = v̇_b + ω×v_b − Rᵀg − δb_a + n_a``, ``v̂_b − v_b ≈ R̂ᵀ δv + R̂ᵀ[v̂_e×] δλ``
+  (eq. 16, sign per our error definitions), ``R̂ᵀg − Rᵀg ≈ R̂ᵀ[g×] δλ`` and ``f(R̂) − f(R) ≈ J_R δλ`` with
+  ``J_R = ∂f(exp(ε) R̂)/∂ε``, the first-order residual is (eq. 20)::
+
+      z_v ≈ (A_vv + [ω̄_r×]) R̂ᵀ δv
+          + ((A_vv + [ω̄_r×]) R̂ᵀ [v̂_e×] + J_vR − R̂ᵀ[g×]) δλ
+          + A_vω δω + [v̂_b×] δb_ω + δb_a − n̄_a − [v̂_b×] n̄_ω      (A_vv = ∂f_v/∂v_b, A_vω = ∂f_v/∂ω)
+
+Extra-state dynamics (eq. 17): ``δω̇ = A_ωω δω + A_ωv R̂ᵀ δv + (A_ωv R̂ᵀ[v̂_e×] + J_ωR) δλ + w_ω``, where the model
+error ``w_ω`` (white, PSD ``omega_model_psd``) stands for the perturbed parameters and the unmodelled current.
+
+Noise correlation (Remark 1). The same IMU samples drive the INS over the step and form ā_r, ω̄_r, so with
+per-sample white noise of PSD ``q_a``, ``q_g`` (σ² dt_h) the step's process noise ``w_{k-1}`` (``w_vel ≈ R̂ Σ n_a dt_h``,
+``w_att ≈ R̂ Σ n_ω dt_h``) is correlated with this step's residual noise ``v_k``::
+
+    M[vel, z_v] = −R̂ q_a,    M[att, z_v] = R̂ q_g [v̂_b×],    M[att, z_ω] = R̂ q_g
+
+and ``R`` holds ``Cov(n̄_ω) = q_g/dt``, ``Cov(n̄_a) = q_a/dt`` plus the model-error variance of ``f_v``
+(``accel_model_sd_mps2``). ``cross_covariance = false`` drops M (the plain update) for comparison.
+
+Jacobians ``A`` and ``J_R`` are central finite differences of the plant, batched over runs, evaluated once per step at
+the a-priori estimate and reused for the next step's extra-state rows (documented approximation: the F rows are
+linearised at the previous a-priori rather than the a-posteriori point, a difference of one correction).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from navbench import so3
+from navbench.errors import ConfigError
+from navbench.protocols import AidingResult, ErrorModel, NavState, RunSetup, StepContext, Truth
+
+# Central-difference steps: O(h²) truncation with h ~ 1e-4 of the variables' scale (m/s, rad/s, rad) keeps the
+# relative Jacobian error ~1e-8 while the rounding error (eps·|f|/h ~ 1e-12) stays negligible.
+_H_VEL = 1e-4
+_H_OMEGA = 1e-5
+_H_ATT = 1e-5
+
+
+def plant_jacobians(plant, vel_b, omega_b, mat_eb, fctrl):
+    """Central-difference Jacobians of (f_v, f_ω) w.r.t. v_b, ω and the attitude (left perturbation exp(ε) R).
+
+    All inputs batched (N, ...). Returns ``f_v, f_ω`` (N, 3) and a dict of (N, 3, 3) blocks
+    ``vv, vw, vR, wv, ww, wR`` (first letter: which of f_v / f_ω; second: with respect to v, ω, R).
+    """
+    f_v, f_w = plant.accelerations(vel_b, omega_b, mat_eb, fctrl)
+    n = vel_b.shape[0]
+    eye = np.eye(3)
+    jac = {key: np.empty((n, 3, 3)) for key in ("vv", "vw", "vR", "wv", "ww", "wR")}
+    for i in range(3):
+        dv = _H_VEL * eye[i]
+        a_v, a_w = plant.accelerations(vel_b + dv, omega_b, mat_eb, fctrl)
+        b_v, b_w = plant.accelerations(vel_b - dv, omega_b, mat_eb, fctrl)
+        jac["vv"][:, :, i] = (a_v - b_v) / (2 * _H_VEL)
+        jac["wv"][:, :, i] = (a_w - b_w) / (2 * _H_VEL)
+        dw = _H_OMEGA * eye[i]
+        a_v, a_w = plant.accelerations(vel_b, omega_b + dw, mat_eb, fctrl)
+        b_v, b_w = plant.accelerations(vel_b, omega_b - dw, mat_eb, fctrl)
+        jac["vw"][:, :, i] = (a_v - b_v) / (2 * _H_OMEGA)
+        jac["ww"][:, :, i] = (a_w - b_w) / (2 * _H_OMEGA)
+        rot = so3.exp_so3(_H_ATT * eye[i])
+        a_v, a_w = plant.accelerations(vel_b, omega_b, rot @ mat_eb, fctrl)
+        b_v, b_w = plant.accelerations(vel_b, omega_b, rot.T @ mat_eb, fctrl)
+        jac["vR"][:, :, i] = (a_v - b_v) / (2 * _H_ATT)
+        jac["wR"][:, :, i] = (a_w - b_w) / (2 * _H_ATT)
+    return f_v, f_w, jac
+
+
+class VehicleDynamicsAiding:
+    """Embedded VD aiding: extra state ω̂, residuals z_ω (3 rows) and z_v (3 rows) at every filter step."""
+
+    extra_states: tuple[tuple[str, int], ...] = (("omega", 3),)
+
+    def __init__(
+        self,
+        setup: RunSetup,
+        level: float = 1.0,
+        plant: str = "",
+        actuators: str = "actuators",
+        omega_model_psd: float = 1e-6,
+        accel_model_sd_mps2: float = 0.01,
+        initial_omega_sd_dps: float = 1.0,
+        cross_covariance: bool = True,
+        name: str = "vehicle_dynamics",
+    ):
+        if level < 0:
+            raise ConfigError(f"aiding.vehicle_dynamics.level = {level!r}: must be >= 0 (0, 1, 2, 3 or a relative 1σ)")
+        for key, value in (("omega_model_psd", omega_model_psd), ("accel_model_sd_mps2", accel_model_sd_mps2),
+                           ("initial_omega_sd_dps", initial_omega_sd_dps)):
+            if not value >= 0:
+                raise ConfigError(f"aiding.vehicle_dynamics.{key} = {value!r}: must be >= 0")
+        if actuators not in setup.scenario["sensors"]:
+            raise ConfigError(f"aiding vehicle_dynamics needs a [sensors.{actuators}] table (measured f_ctrl)")
+        self.name = name
+        self.actuators = actuators
+        self.cross_covariance = bool(cross_covariance)
+        plant_id = plant or setup.scenario["truth"]["plant"]
+        self.plant = setup.registry.create("plant", plant_id, perturbation=level, streams=setup.streams)
+        imu = setup.registry.create("sensor", "imu", **setup.scenario["sensors"]["imu"])
+        dt_imu = 1.0 / setup.scenario["scenario"]["imu_rate_hz"]
+        self.q_acc = imu.noise.acc_noise_psd(dt_imu)  # (m/s²)²·s = σ² dt_h
+        self.q_gyro = imu.noise.gyro_noise_psd(dt_imu)
+        self.gravity_e = np.asarray(setup.propagator.gravity_e, dtype=float)
+        self.dt = 1.0 / setup.scenario["scenario"]["filter_rate_hz"]
+        self.omega_model_psd = omega_model_psd
+        self.accel_model_var = accel_model_sd_mps2**2
+        self.initial_omega_var = (initial_omega_sd_dps * np.pi / 180.0) ** 2
+        n = setup.n_runs
+        self.omega_b = np.zeros((n, 3))  # ω̂, set from the first gyro step in initial_covariance's caller order
+        self.vel_vd_b = None  # VD-only integrated linear velocity (diagnostic, Fig. 7)
+        self._point = None  # (vel_b, mat_eb, fctrl) of the last a-posteriori estimate, the RK4 start point
+        self._jac = None
+        self._f_v = None
+        self._last = {}
+
+    # -- set-up ------------------------------------------------------------------------------------------------------
+    def initial_covariance(self, nav: NavState) -> dict[tuple[str, str], np.ndarray]:
+        """ω̂(0) = 0 (the mission starts in steady forward motion); δω(0) = −ω(0) has the 1σ ``initial_omega_sd_dps``."""
+        n = nav.n_runs
+        vel_b = np.einsum("nji,nj->ni", nav.mat_eb, nav.vel_e)
+        self.vel_vd_b = vel_b.copy()
+        self._point = (vel_b, nav.mat_eb.copy())
+        return {("omega", "omega"): np.broadcast_to(self.initial_omega_var * np.eye(3), (n, 3, 3)).copy()}
+
+    def _fctrl(self, ctx: StepContext) -> np.ndarray:
+        data = ctx.sensors[self.actuators]
+        s = data.sample_at(ctx.time_s)
+        if s is None:  # actuators slower than the filter: hold the latest sample
+            s = max(int(np.searchsorted(data.time_s, ctx.time_s)) - 1, 0)
+        return data.values["fctrl"][:, s]
+
+    # -- time loop -----------------------------------------------------------------------------------------------------
+    def propagate(self, ctx: StepContext) -> ErrorModel:
+        vel_b0, mat0 = self._point
+        fctrl = self._fctrl(ctx)
+        if self._jac is None:  # first step: linearise at the start point
+            self._f_v, _, self._jac = plant_jacobians(self.plant, vel_b0, self.omega_b, mat0, fctrl)
+        jac, rows_mat, rows_vel_e = self._jac, mat0, np.einsum("nij,nj->ni", mat0, vel_b0)
+        # RK4 of the perturbed model over the step: ω̂ (used by the filter) and the VD-only velocity (diagnostic).
+        self.omega_b, self.vel_vd_b = self._rk4(self.omega_b, self.vel_vd_b, vel_b0, mat0, fctrl)
+        mat_be = np.swapaxes(rows_mat, 1, 2)
+        F = {
+            ("omega", "omega"): jac["ww"],
+            ("omega", "vel"): jac["wv"] @ mat_be,
+            ("omega", "att"): jac["wv"] @ mat_be @ so3.skew(rows_vel_e) + jac["wR"],
+        }
+        G = {("omega", "vd_omega_model"): np.eye(3)}
+        # Linearise at the new a-priori estimate, for this step's residual and next step's F rows.
+        vel_b = np.einsum("nji,nj->ni", ctx.nav.mat_eb, ctx.nav.vel_e)
+        self._f_v, self._f_w, self._jac = plant_jacobians(self.plant, vel_b, self.omega_b, ctx.nav.mat_eb, fctrl)
+        return ErrorModel(F=F, G=G, psd={"vd_omega_model": np.full(3, self.omega_model_psd)})
+
+    def _rk4(self, omega, vel_vd, vel_b, mat, fctrl):
+        """RK4 over one filter step: ω̇ = f_ω(ω, v̂_b, R̂, u) with v̂_b, R̂, u held; the VD velocity integrates f_v too."""
+        dt = self.dt
+
+        def rates(w, v_vd):
+            _, f_w = self.plant.accelerations(vel_b, w, mat, fctrl)
+            f_vd, _ = self.plant.accelerations(v_vd, w, mat, fctrl)
+            return f_w, f_vd
+
+        k1w, k1v = rates(omega, vel_vd)
+        k2w, k2v = rates(omega + 0.5 * dt * k1w, vel_vd + 0.5 * dt * k1v)
+        k3w, k3v = rates(omega + 0.5 * dt * k2w, vel_vd + 0.5 * dt * k2v)
+        k4w, k4v = rates(omega + dt * k3w, vel_vd + dt * k3v)
+        return (omega + dt / 6 * (k1w + 2 * k2w + 2 * k3w + k4w), vel_vd + dt / 6 * (k1v + 2 * k2v + 2 * k3v + k4v))
+
+    def residual(self, ctx: StepContext) -> AidingResult:
+        nav, imu, jac = ctx.nav, ctx.imu, self._jac
+        n = nav.n_runs
+        mat_be = np.swapaxes(nav.mat_eb, 1, 2)
+        vel_b = np.einsum("nij,nj->ni", mat_be, nav.vel_e)
+        omega_r = imu.omega_b
+        gravity_b = np.einsum("nij,j->ni", mat_be, self.gravity_e)
+        vel_dot_b = imu.specific_force_b - np.cross(omega_r, vel_b) + gravity_b  # accelerometer-derived v̂̇_b
+        z = np.concatenate([omega_r - self.omega_b, self._f_v - vel_dot_b], axis=1)
+
+        a_vv_w = jac["vv"] + so3.skew(omega_r)
+        skew_vel_b = so3.skew(vel_b)
+        eye = np.broadcast_to(np.eye(3), (n, 3, 3))
+        zeros = np.zeros((n, 3, 3))
+        H = {
+            "vel": np.concatenate([zeros, a_vv_w @ mat_be], axis=1),
+            "att": np.concatenate(
+                [zeros, a_vv_w @ mat_be @ so3.skew(nav.vel_e) + jac["vR"] - mat_be @ so3.skew(self.gravity_e)], axis=1
+            ),
+            "bias_acc": np.concatenate([zeros, eye], axis=1),
+            "bias_gyro": np.concatenate([-eye, skew_vel_b], axis=1),
+            "omega": np.concatenate([-eye, jac["vw"]], axis=1),
+        }
+        s_a, s_g = self.q_acc / self.dt, self.q_gyro / self.dt  # variances of the step means n̄_a, n̄_ω
+        R = np.zeros((n, 6, 6))
+        R[:, :3, :3] = s_g * np.eye(3)
+        R[:, :3, 3:] = -s_g * np.swapaxes(skew_vel_b, 1, 2)  # E[n̄_ω (−[v̂_b×] n̄_ω)ᵀ] = −s_g [v̂_b×]ᵀ
+        R[:, 3:, :3] = -s_g * skew_vel_b
+        R[:, 3:, 3:] = (s_a + self.accel_model_var) * np.eye(3) + s_g * skew_vel_b @ np.swapaxes(skew_vel_b, 1, 2)
+        cross = {}
+        if self.cross_covariance:
+            cross = {
+                "vel": np.concatenate([zeros, -self.q_acc * nav.mat_eb], axis=2),
+                "att": np.concatenate([self.q_gyro * nav.mat_eb, self.q_gyro * nav.mat_eb @ skew_vel_b], axis=2),
+            }
+        self._last = {"vel_dot_b": vel_dot_b}
+        return AidingResult(z=z, H=H, R=R, valid=np.ones(n, dtype=bool), cross_cov=cross)
+
+    def correct(self, dx: dict[str, np.ndarray], ctx: StepContext) -> None:
+        self.omega_b = self.omega_b - dx["omega"]
+        vel_b = np.einsum("nji,nj->ni", ctx.nav.mat_eb, ctx.nav.vel_e)
+        self._point = (vel_b, ctx.nav.mat_eb.copy())
+
+    # -- outputs -------------------------------------------------------------------------------------------------------
+    def error_against_truth(self, truth: Truth, index: int) -> dict[str, np.ndarray]:
+        return {"omega": self.omega_b - truth.omega_b[index]}
+
+    def diagnostics(self, truth: Truth, index: int) -> dict[str, np.ndarray]:
+        """The VD model's own errors (paper Figs. 7–9), b frame: integrated velocity, acceleration, angular rate."""
+        if self._f_v is None:  # before the first step: nothing evaluated yet (recorded as NaN)
+            return {}
+        return {
+            "vd_vel_err": self.vel_vd_b - truth.vel_b[index],
+            "vd_acc_err": self._f_v - truth.acc_b[index],
+            "vd_omega_err": self.omega_b - truth.omega_b[index],
+        }
