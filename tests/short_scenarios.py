@@ -1,0 +1,32 @@
+"""Shared helpers of the navigation-level tests: short variants of the paper scenario."""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+from navbench.config import load_toml
+from navbench.plugins import load_registry
+from navbench.scenario import resolve_scenario
+
+PAPER_TOML = Path(__file__).resolve().parent.parent / "benchmarks" / "morgado2014.toml"
+
+
+def paper_scenario(duration_s: float | None = None, name: str | None = None, **sensor_overrides):
+    """The paper's scenario, optionally shortened (outages and current windows clipped to fit)."""
+    raw = copy.deepcopy(load_toml(PAPER_TOML))
+    raw.pop("matrix", None)
+    if duration_s is not None:
+        raw["scenario"]["duration_s"] = float(duration_s)
+        usbl = raw["sensors"]["usbl"]
+        usbl["outages_s"] = [w for w in usbl["outages_s"] if w[1] <= duration_s]
+        cur = raw["truth"]["current"]
+        if cur["end_s"] > duration_s:
+            raw["truth"]["current"] = {"speed_mps": 0.0}
+    if name is not None:
+        raw["scenario"]["name"] = name
+    for path, value in sensor_overrides.items():
+        sensor, key = path.split("__")
+        raw["sensors"][sensor][key] = value
+    registry = load_registry()
+    return resolve_scenario(raw, registry), registry

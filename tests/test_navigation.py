@@ -1,0 +1,114 @@
+"""The navigation system end to end: batch independence, direct-feedback correction, divergence isolation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from short_scenarios import paper_scenario
+
+from navbench import so3
+from navbench.navigation import NavigationSystem, apply_correction
+from navbench.pipeline import get_truth, run_strategy
+from navbench.protocols import NavState
+from navbench.rng import RunStreams
+from navbench.strategy import resolve_strategy
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _cache(tmp_path_factory):
+    mp = pytest.MonkeyPatch()
+    mp.setenv("NAVBENCH_CACHE_DIR", str(tmp_path_factory.mktemp("cache")))
+    yield
+    mp.undo()
+
+
+@pytest.fixture(scope="module")
+def short():
+    return paper_scenario(duration_s=8.0, name="short-test")
+
+
+@pytest.mark.parametrize("strategy_id", ["unaided", "vd-l1"])
+def test_run_alone_equals_run_in_a_batch(short, strategy_id):
+    """Run 5 computed alone and inside a batch of 9 gives identical outputs (float32 bit-for-bit)."""
+    scenario, registry = short
+    strategy = resolve_strategy(strategy_id, registry)
+    alone = run_strategy(scenario, strategy, registry, (5,), master_seed=11)
+    batch = run_strategy(scenario, strategy, registry, tuple(range(9)), master_seed=11)
+    for name, values in alone.arrays.items():
+        # The float64 states agree to ~1e-15 relative (batched BLAS may round differently); after the float32 cast
+        # of the outputs they are equal, or at most one float32 ulp apart where a value sits on a rounding boundary.
+        np.testing.assert_allclose(values[0], batch.arrays[name][5], rtol=2e-7, atol=1e-12, err_msg=name)
+    for source, values in alone.nis.items():
+        np.testing.assert_allclose(values[0], batch.nis[source][5], rtol=2e-7, atol=1e-12, err_msg=source)
+
+
+def test_strategies_share_noise_draws(short):
+    """Two strategies of one scenario see the same sensor noise: identical errors at t = 0 (before any update)."""
+    scenario, registry = short
+    a = run_strategy(scenario, resolve_strategy("unaided", registry), registry, (0, 1), master_seed=3)
+    b = run_strategy(scenario, resolve_strategy("vd-l0", registry), registry, (0, 1), master_seed=3)
+    np.testing.assert_array_equal(a.arrays["pos_err"][:, 0], b.arrays["pos_err"][:, 0])
+    c = run_strategy(scenario, resolve_strategy("unaided", registry), registry, (0, 1), master_seed=4)
+    assert not np.array_equal(a.arrays["pos_err"][:, 0], c.arrays["pos_err"][:, 0])
+
+
+def test_initial_errors_follow_table_iii(short):
+    """Initial estimate errors have the Table III 1σ (chi-square check on 400 runs x 3 axes)."""
+    scenario, registry = short
+    truth = get_truth(scenario, registry)
+    from navbench.navigation import initial_nav_state
+
+    nav, sd = initial_nav_state(scenario, truth, RunStreams(0, tuple(range(400)), scenario.name))
+    d_pos = (nav.pos_e - truth.pos_e[0]).ravel() / 5.0
+    d_att = so3.log_so3(nav.mat_eb @ truth.mat_eb[0].T).ravel() / np.deg2rad(1.0)
+    # Sample variance of 1200 unit normals: sd of the estimate ≈ sqrt(2/1200) ≈ 0.041; 5σ ≈ 0.2.
+    assert abs(np.var(d_pos) - 1.0) < 0.2
+    assert abs(np.var(d_att) - 1.0) < 0.2
+    np.testing.assert_allclose(sd[:9], [5.0] * 3 + [0.5] * 3 + [np.deg2rad(1.0)] * 3)
+
+
+def test_apply_correction_is_eq7():
+    """R̂⁺ = R̃ᵀ(δλ) R̂⁻: correcting a state whose attitude error is exactly δλ recovers the truth."""
+    rng = np.random.default_rng(1)
+    truth_mat = so3.exp_so3(rng.normal(size=(5, 3)))
+    d_att = 0.01 * rng.normal(size=(5, 3))
+    nav = NavState(
+        pos_e=rng.normal(size=(5, 3)), vel_e=rng.normal(size=(5, 3)), mat_eb=so3.exp_so3(d_att) @ truth_mat,
+        bias_acc_b=rng.normal(size=(5, 3)), bias_gyro_b=rng.normal(size=(5, 3)),
+    )
+    before = nav.copy()
+    dx = {"pos": before.pos_e - 1.0, "vel": before.vel_e * 0.5, "att": d_att,
+          "bias_acc": before.bias_acc_b, "bias_gyro": before.bias_gyro_b * 2}
+    apply_correction(nav, dx)
+    np.testing.assert_allclose(nav.mat_eb, truth_mat, atol=1e-14)
+    np.testing.assert_allclose(nav.pos_e, 1.0, atol=1e-14)
+    np.testing.assert_allclose(nav.vel_e, before.vel_e * 0.5, atol=1e-14)
+    np.testing.assert_allclose(nav.bias_acc_b, 0.0, atol=1e-14)
+    np.testing.assert_allclose(nav.bias_gyro_b, -before.bias_gyro_b, atol=1e-14)
+
+
+def test_a_diverging_run_is_flagged_and_the_others_go_on(short, monkeypatch):
+    """A NaN residual (marked valid) in one run freezes that run's filter; the rest equals a clean batch."""
+    scenario, registry = short
+    strategy = resolve_strategy("unaided", registry)
+    truth = get_truth(scenario, registry)
+    streams = RunStreams(2, (0, 1, 2), scenario.name)
+    clean = NavigationSystem(scenario, strategy, truth, streams, registry).run()
+    broken = NavigationSystem(scenario, strategy, truth, streams, registry)
+    # The USBL source masks non-finite residuals itself; leak a NaN past it (valid) at the t = 3 s fix of run 1 to
+    # exercise the filter's own divergence guard.
+    source = broken.sources[0]
+    original = source.residual
+
+    def leaky(ctx):
+        result = original(ctx)
+        if result is not None and ctx.k == 150:
+            result.z[1, 0] = np.nan
+        return result
+
+    monkeypatch.setattr(source, "residual", leaky)
+    out = broken.run()
+    assert out.diverged.tolist() == [False, True, False]
+    assert out.diverged_at_s[1] == pytest.approx(3.0)
+    for name in ("pos_err", "vel_err", "att_err"):
+        np.testing.assert_array_equal(out.arrays[name][[0, 2]], clean.arrays[name][[0, 2]])
