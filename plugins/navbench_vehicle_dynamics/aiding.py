@@ -86,7 +86,7 @@ class VehicleDynamicsAiding:
     def __init__(
         self,
         setup: RunSetup,
-        level: float = 1.0,
+        level: int | float = 1,
         plant: str = "",
         actuators: str = "actuators",
         omega_model_psd: float = 1e-2,
@@ -123,7 +123,8 @@ class VehicleDynamicsAiding:
         self._point = None  # (vel_b, mat_eb, fctrl) of the last a-posteriori estimate, the RK4 start point
         self._jac = None
         self._f_v = None
-        self._last = {}
+        self._fctrl_held = None  # last good actuator sample per run
+        self._fctrl_fresh = None  # whether this step's actuator sample was good, per run
 
     # -- set-up ------------------------------------------------------------------------------------------------------
     def initial_covariance(self, nav: NavState) -> dict[tuple[str, str], np.ndarray]:
@@ -135,11 +136,19 @@ class VehicleDynamicsAiding:
         return {("omega", "omega"): np.broadcast_to(self.initial_omega_var * np.eye(3), (n, 3, 3)).copy()}
 
     def _fctrl(self, ctx: StepContext) -> np.ndarray:
+        """The measured f_ctrl at this step; a missing or non-finite sample holds the run's last good one."""
         data = ctx.sensors[self.actuators]
         s = data.sample_at(ctx.time_s)
         if s is None:  # actuators slower than the filter: hold the latest sample
             s = max(int(np.searchsorted(data.time_s, ctx.time_s)) - 1, 0)
-        return data.values["fctrl"][:, s]
+        fctrl = data.values["fctrl"][:, s]
+        good = data.valid[:, s] & np.all(np.isfinite(fctrl), axis=1)
+        if self._fctrl_held is None:
+            self._fctrl_held = np.where(good[:, None], fctrl, 0.0)
+        else:
+            self._fctrl_held = np.where(good[:, None], fctrl, self._fctrl_held)
+        self._fctrl_fresh = good
+        return self._fctrl_held
 
     # -- time loop -----------------------------------------------------------------------------------------------------
     def propagate(self, ctx: StepContext) -> ErrorModel:
@@ -212,8 +221,9 @@ class VehicleDynamicsAiding:
                 "vel": np.concatenate([zeros, -self.q_acc * nav.mat_eb], axis=2),
                 "att": np.concatenate([self.q_gyro * nav.mat_eb, self.q_gyro * nav.mat_eb @ skew_vel_b], axis=2),
             }
-        self._last = {"vel_dot_b": vel_dot_b}
-        return AidingResult(z=z, H=H, R=R, valid=np.ones(n, dtype=bool), cross_cov=cross)
+        # A run without a fresh actuator sample (or with non-finite data) skips the VD update at this step.
+        valid = self._fctrl_fresh & np.all(np.isfinite(z), axis=1)
+        return AidingResult(z=np.where(valid[:, None], z, 0.0), H=H, R=R, valid=valid, cross_cov=cross)
 
     def correct(self, dx: dict[str, np.ndarray], ctx: StepContext) -> None:
         self.omega_b = self.omega_b - dx["omega"]
