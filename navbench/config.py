@@ -10,12 +10,13 @@ way without the core knowing them.
 from __future__ import annotations
 
 import copy
+import difflib
 import hashlib
 import inspect
 import json
 import math
 import tomllib
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -38,7 +39,7 @@ class Field:
 
 def _type_name(kind) -> str:
     kinds = kind if isinstance(kind, tuple) else (kind,)
-    names = {float: "number", int: "integer", str: "string", bool: "boolean", list: "list"}
+    names = {float: "number", int: "integer", str: "string", bool: "boolean", list: "list", dict: "table"}
     return " or ".join(names.get(k, k.__name__) for k in kinds)
 
 
@@ -66,13 +67,29 @@ def check_value(path: str, value: Any, field: Field) -> Any:
     return value
 
 
+def did_you_mean(name: str, allowed: Iterable[str]) -> str:
+    """``"; did you mean 'x'?"`` for the closest allowed name (a likely misspelling), else ``""``."""
+    close = difflib.get_close_matches(name, list(allowed), n=1, cutoff=0.6)
+    return f"; did you mean {close[0]!r}?" if close else ""
+
+
+def _reject_unknown(path: str, table: Mapping[str, Any], allowed: Iterable[str]) -> None:
+    """ConfigError for the first key of ``table`` not in ``allowed``: names the key, its value and the allowed keys."""
+    allowed = sorted(allowed)
+    unknown = sorted(set(table) - set(allowed))
+    if unknown:
+        key = unknown[0]
+        value = repr(table[key])
+        value = value if len(value) <= 60 else value[:57] + "..."  # a stray sub-table can be long: one line
+        raise ConfigError(f"unknown key {path}.{key} = {value}; allowed keys in [{path}]: "
+                          f"{', '.join(allowed) or 'none'}{did_you_mean(key, allowed)}")
+
+
 def check_table(path: str, table: Any, schema: Mapping[str, Field]) -> dict[str, Any]:
     """Validate a table against a schema; returns a new dict with defaults filled in."""
     if not isinstance(table, Mapping):
         raise ConfigError(f"{path} = {table!r}: expected a table")
-    unknown = sorted(set(table) - set(schema))
-    if unknown:
-        raise ConfigError(f"unknown key {path}.{unknown[0]}; allowed keys in [{path}]: {', '.join(sorted(schema))}")
+    _reject_unknown(path, table, schema)
     out = {}
     for key, field in schema.items():
         out[key] = check_value(f"{path}.{key}", table[key], field) if key in table else copy.deepcopy(field.default)
@@ -90,9 +107,7 @@ def check_factory_table(path: str, table: Any, factory: Callable[..., Any]) -> d
         name: p for name, p in inspect.signature(factory).parameters.items()
         if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD) and name != "self"
     }
-    unknown = sorted(set(table) - set(params))
-    if unknown:
-        raise ConfigError(f"unknown key {path}.{unknown[0]}; allowed keys in [{path}]: {', '.join(sorted(params))}")
+    _reject_unknown(path, table, params)
     out = {}
     for key, value in table.items():
         default = params[key].default

@@ -8,6 +8,7 @@ atomically).
 
 from __future__ import annotations
 
+import json
 import os
 import tempfile
 from dataclasses import fields
@@ -55,6 +56,7 @@ def _generate(scenario: Scenario, registry) -> Truth:
 def _save(truth: Truth, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     arrays = {f.name: getattr(truth, f.name) for f in fields(truth) if f.name != "attrs"}
+    arrays["attrs_json"] = np.array(json.dumps(truth.attrs, default=str))
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".npz", dir=path.parent)
     os.close(fd)
     try:
@@ -67,7 +69,9 @@ def _save(truth: Truth, path: Path) -> None:
 
 def _load(path: Path) -> Truth:
     with np.load(path) as data:
-        return Truth(**{name: data[name] for name in data.files}, attrs={"cache": str(path)})
+        attrs = json.loads(str(data["attrs_json"])) if "attrs_json" in data.files else {}
+        arrays = {name: data[name] for name in data.files if name != "attrs_json"}
+    return Truth(**arrays, attrs={**attrs, "cache": str(path)})
 
 
 def get_truth(scenario: Scenario, registry, use_disk: bool = True) -> Truth:

@@ -28,9 +28,10 @@ from navbench.config import (
     check_value,
     check_windows,
     content_hash,
+    did_you_mean,
     load_toml,
 )
-from navbench.errors import ConfigError
+from navbench.errors import ComponentError, ConfigError
 
 SCENARIO_FIELDS = {
     "name": Field(str, "unnamed"),
@@ -80,7 +81,8 @@ def resolve_scenario(raw: Mapping[str, Any], registry, source: str = "") -> Scen
     """Validate a raw scenario mapping against the schema and the registered components' parameters."""
     unknown = sorted(set(raw) - set(TOP_LEVEL))
     if unknown:
-        raise ConfigError(f"unknown table [{unknown[0]}]; allowed top-level tables: {', '.join(TOP_LEVEL)}")
+        raise ConfigError(f"unknown table [{unknown[0]}]; allowed top-level tables: {', '.join(TOP_LEVEL)}"
+                          f"{did_you_mean(unknown[0], TOP_LEVEL)}")
     scenario = check_table("scenario", raw.get("scenario", {}), SCENARIO_FIELDS)
     ratio = scenario["imu_rate_hz"] / scenario["filter_rate_hz"]
     if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
@@ -89,9 +91,17 @@ def resolve_scenario(raw: Mapping[str, Any], registry, source: str = "") -> Scen
             f"({scenario['imu_rate_hz']!r}) into a whole number of IMU intervals"
         )
     duration = scenario["duration_s"]
+    n_steps = duration * scenario["filter_rate_hz"]
+    if abs(n_steps - round(n_steps)) > 1e-9 * max(1.0, n_steps):
+        # The filter loop runs round(duration · rate) steps and the truth grid has round(duration · imu rate) + 1
+        # samples; a fractional step would silently shorten (or overrun) one of them.
+        raise ConfigError(
+            f"scenario.duration_s = {duration!r}: must be a whole number of filter intervals "
+            f"(1 / scenario.filter_rate_hz = {1.0 / scenario['filter_rate_hz']:g} s)"
+        )
 
     truth = check_table("truth", raw.get("truth", {}), TRUTH_FIELDS)
-    plant = registry.get("plant", truth["plant"]) if registry is not None else None
+    plant = _component(registry, "plant", truth["plant"], "truth.plant") if registry is not None else None
     mission_type = getattr(plant.obj, "mission_type", None) if plant is not None else None
     if mission_type is None and plant is not None:
         raise ConfigError(f"truth.plant = {truth['plant']!r}: this plant cannot generate a truth trajectory "
@@ -102,7 +112,8 @@ def resolve_scenario(raw: Mapping[str, Any], registry, source: str = "") -> Scen
             raise ConfigError("truth.mission.duration_s: set the duration in scenario.duration_s")
         truth["mission"] = mission
     current = check_table("truth.current", truth["current"], CURRENT_FIELDS)
-    if current["speed_mps"] > 0.0 and not (0.0 <= current["start_s"] < current["end_s"] <= duration):
+    window_given = {"start_s", "end_s"} & set(truth["current"])
+    if (current["speed_mps"] > 0.0 or window_given) and not (0.0 <= current["start_s"] < current["end_s"] <= duration):
         raise ConfigError(
             f"truth.current window = [{current['start_s']}, {current['end_s']}]: need 0 <= start_s < end_s <= "
             f"scenario.duration_s ({duration})"
@@ -123,17 +134,45 @@ def resolve_scenario(raw: Mapping[str, Any], registry, source: str = "") -> Scen
         raise ConfigError(f"sensors = {sensors_raw!r}: expected a table of [sensors.<id>] tables")
     sensors = {}
     for sensor_id, table in sensors_raw.items():
-        factory = registry.get("sensor", sensor_id).obj if registry is not None else None
-        sensors[sensor_id] = (
-            check_factory_table(f"sensors.{sensor_id}", table, factory) if factory is not None else dict(table)
-        )
+        path = f"sensors.{sensor_id}"
+        factory = _component(registry, "sensor", sensor_id, f"[{path}]").obj if registry is not None else None
+        sensors[sensor_id] = check_factory_table(path, table, factory) if factory is not None else dict(table)
         if "outages_s" in sensors[sensor_id]:
             sensors[sensor_id]["outages_s"] = check_windows(
-                f"sensors.{sensor_id}.outages_s", sensors[sensor_id]["outages_s"], 0.0, duration
+                f"{path}.outages_s", sensors[sensor_id]["outages_s"], 0.0, duration
             )
+        if factory is not None:
+            _check_sensor(path, factory, sensors[sensor_id], scenario["imu_rate_hz"])
 
     data = {"scenario": scenario, "truth": truth, "initial_error": initial_error, "sensors": sensors}
     return Scenario(data=data, key=content_hash(data), source=source)
+
+
+def _component(registry, kind: str, id: str, key: str):
+    """The registered component, or a ConfigError naming the scenario key, the id and the registered ids."""
+    try:
+        return registry.get(kind, id)
+    except ComponentError:
+        known = registry.ids(kind)
+        raise ConfigError(f"{key}: unknown {kind} id {id!r}; registered {kind} ids: {', '.join(known) or 'none'}"
+                          f"{did_you_mean(id, known)}") from None
+
+
+def _check_sensor(path: str, factory, params: Mapping[str, Any], imu_rate_hz: float) -> None:
+    """Build the sensor once, so that its own range checks run now rather than after the truth is computed, and
+    check that its sample rate divides the truth (IMU) grid."""
+    try:
+        sensor = factory(**params)
+    except ConfigError:
+        raise
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"[{path}]: {exc}") from None
+    rate_hz = getattr(sensor, "rate_hz", None)
+    if rate_hz is not None:
+        ratio = imu_rate_hz / rate_hz
+        if abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
+            raise ConfigError(f"{path}.rate_hz = {rate_hz!r}: must divide scenario.imu_rate_hz ({imu_rate_hz!r}) "
+                              "into a whole number of IMU intervals (sensors sample the truth grid)")
 
 
 def load_scenario(path: str | Path, registry) -> tuple[Scenario, dict[str, Any]]:

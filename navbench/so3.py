@@ -40,7 +40,7 @@ def _rodrigues_coefficients(theta_sq: np.ndarray) -> tuple[np.ndarray, np.ndarra
 def exp_so3(rotvec: np.ndarray) -> np.ndarray:
     """Rotation matrix of a rotation vector, paper eq. (7). ``(..., 3) -> (..., 3, 3)``.
 
-    Assembled as ``(1 − b θ²) I + a [ξ×] + b ξ ξᵀ`` (``[ξ×]² = ξξᵀ − θ² I``), cheaper than matrix products of 3x3 stacks.
+    Assembled as ``(1 − b θ²) I + a [ξ×] + b ξ ξᵀ`` (``[ξ×]² = ξξᵀ − θ² I``): cheaper than 3x3 matrix products.
     """
     rotvec = np.asarray(rotvec, dtype=float)
     theta_sq = np.einsum("...i,...i->...", rotvec, rotvec)
