@@ -290,11 +290,135 @@ def _rigid_terms(mass, cg, inertia, net_weight, arm, added_mass=None) -> list[tu
     return terms
 
 
+# Variables τ is differentiated in by the sparse tables (the output blocks, in this order). Attitude enters only the
+# restoring forces, linearly in g_b, so its Jacobian is a constant matrix applied outside them; u·ε(u, n) and the
+# propeller term are chained into ∂/∂u and ∂/∂n afterwards.
+_JAC_STATE = (_U, _V, _W, _P, _Q, _R, _UEPS, _PROP)
+_JAC_FINS = (_DB2, _DS, _DD, _DR)
+
+# Output columns of the (…, N, 6, X) result of InfantePlant._evaluate: q̇ itself, then ∂q̇/∂(v_b, ω, δλ, f_ctrl).
+_COL_VALUE, _COL_VEL, _COL_OMEGA, _COL_ATT, _COL_FCTRL = 0, slice(1, 4), slice(4, 7), slice(7, 10), slice(10, 15)
+_N_COLS_STATE, _N_COLS_FULL = 10, 15
+
+# Cross-flow drag contributions (see InfantePlant._crossflow): per generalised force (dof, component i of the local
+# flow (v + x r, w − x q), power k of x in the strip sum, sign of −d), and per velocity (column, component j it moves,
+# extra power of x, sign): v and w move the two components directly, r and q through ±x.
+_CROSSFLOW_DOFS = ((1, 0, 0, -1.0), (2, 1, 0, -1.0), (4, 1, 1, 1.0), (5, 0, 1, -1.0))
+_CROSSFLOW_VARS = ((2, 0, 0, 1.0), (6, 0, 1, 1.0), (3, 1, 0, 1.0), (5, 1, 1, -1.0))
+_CROSSFLOW_ROWS = [_V, _R, _W, _Q]  # [v, r; w, q]: what the two local-flow components are built from
+
+
+class _MonomialBlock:
+    """Rows ``start:start+M`` of the evaluation array: products of 2–4 augmented rows, sorted by degree."""
+
+    def __init__(self, start: int, monomials: list[tuple[int, ...]]) -> None:
+        self.start, self.size = start, len(monomials)
+        degree = np.array([len(m) for m in monomials])
+        assert np.all(np.diff(degree) >= 0) and (self.size == 0 or degree[0] >= 2)
+        padded = np.array([m + (_ONE,) * (4 - len(m)) for m in monomials], dtype=np.intp).reshape(-1, 4)
+        self.factors = tuple(padded.T)
+        self.tail3, self.tail4 = int(np.searchsorted(degree, 3)), int(np.searchsorted(degree, 4))
+
+    def evaluate(self, rows: np.ndarray) -> None:
+        """Fill ``rows[start:start+M]`` (M, L, N) in place from the augmented rows ``rows[:16]``."""
+        f0, f1, f2, f3 = self.factors
+        out = rows[self.start : self.start + self.size]
+        np.multiply(rows[f0], rows[f1], out=out)
+        out[self.tail3 :] *= rows[f2[self.tail3 :]]
+        out[self.tail4 :] *= rows[f3[self.tail4 :]]
+
+
+class _SparsePolynomial:
+    """``τ − C q`` except the cross-flow drag, and its derivatives in the augmented variables, as sparse sums.
+
+    Every output (τ, and ∂τ/∂a for each ``a`` of ``_JAC_STATE + _JAC_FINS``) is ``Σ_e c_e(Θ) φ_{m(e)}``: one entry
+    per (output, dof, monomial) with the coefficients of repeated terms summed here once, the exponent of ``a`` and
+    the NPS plane scale (∂/∂δbc = 2 ∂/∂(δbp + δbs)) folded into ``c_e``. An evaluation is a gather of the entries'
+    monomials, one product with the ``(E, 1, N)`` coefficients and a 0/1 ``(6, E)`` matrix product per output block,
+    so its cost is a fixed handful of array operations whatever the number of terms. The monomials ``τ`` needs come
+    first (``value_block``), those only the derivatives need after (``jac_block``).
+
+    terms: ``(dof, factors, coefficient (N,))`` as built by :class:`InfantePlant`.
+    """
+
+    def __init__(self, terms, n_runs: int) -> None:
+        plane_scale = dict(zip(_JAC_FINS, _PLANE_SCALE))
+        value: dict[tuple[int, tuple[int, ...]], np.ndarray] = {}
+        deriv: dict[tuple[int, int, tuple[int, ...]], np.ndarray] = {}
+        for dof, cols, coef in terms:
+            mono = tuple(sorted(cols))
+            value[dof, mono] = value.get((dof, mono), 0.0) + coef
+            for var in set(mono) & set(_JAC_STATE + _JAC_FINS):
+                rest = list(mono)
+                rest.remove(var)
+                key = (var, dof, tuple(rest))
+                deriv[key] = deriv.get(key, 0.0) + mono.count(var) * plane_scale.get(var, 1.0) * coef
+
+        # Row of every monomial: () is the ONE row, (a,) the augmented row a, higher degrees follow row 16.
+        def high(monos) -> list[tuple[int, ...]]:
+            return sorted({m for m in monos if len(m) >= 2}, key=lambda m: (len(m), m))
+
+        value_monos = high(m for _, m in value)
+        known = set(value_monos)
+        jac_monos = [m for m in high(m for _, _, m in deriv) if m not in known]
+        self.value_block = _MonomialBlock(_N_AUG, value_monos)
+        self.jac_block = _MonomialBlock(_N_AUG + len(value_monos), jac_monos)
+        self.n_rows = _N_AUG + len(value_monos) + len(jac_monos)
+        row = {m: _N_AUG + i for i, m in enumerate(value_monos + jac_monos)}
+        row.update({(): _ONE, **{(a,): a for a in range(_N_AUG)}})
+
+        def table(entries, n_out: int):
+            """[(output, mono, coef)] -> rows (E,), coefficients (E, 1, N), 0/1 output map (n_out, E)."""
+            entries = sorted(entries, key=lambda e: (e[0], row[e[1]]))
+            rows = np.array([row[m] for _, m, _ in entries], dtype=np.intp)
+            coef = np.stack([np.broadcast_to(c, (n_runs,)) for _, _, c in entries])[:, None, :]
+            onehot = np.zeros((n_out, len(entries)))
+            onehot[[o for o, _, _ in entries], np.arange(len(entries))] = 1.0
+            return rows, coef, onehot
+
+        self.value_rows, self.value_coef, self.value_onehot = table([(d, m, c) for (d, m), c in value.items()], 6)
+        # Derivative entries grouped by dof (groups of similar size, unlike per-variable ones), padded to a common
+        # width (row ONE, coefficient 0) so that one batched (6, B, W) @ (6, W, L·N) product sums them all into the
+        # variables' blocks. Within a dof the state variables' entries come first: the state-only Jacobian is the
+        # prefix of width ``state_width``.
+        variables = _JAC_STATE + _JAC_FINS
+        groups = [[[(variables.index(v), m, c) for (v, d, m), c in deriv.items() if d == dof and v in part]
+                   for dof in range(6)] for part in (_JAC_STATE, _JAC_FINS)]
+        self.state_width = max(len(g) for g in groups[0])
+        width = self.state_width + max(len(g) for g in groups[1])
+        self.jac_rows = np.full((6, width), _ONE, dtype=np.intp)
+        self.jac_coef = np.zeros((6, width, 1, n_runs))
+        self.jac_onehot = np.zeros((6, len(variables), width))
+        for dof in range(6):
+            for offset, group in ((0, groups[0][dof]), (self.state_width, groups[1][dof])):
+                if group:
+                    span = slice(offset, offset + len(group))
+                    self.jac_rows[dof, span], self.jac_coef[dof, span], self.jac_onehot[dof, :, span] = table(
+                        group, len(variables))
+
+    def value(self, rows: np.ndarray) -> np.ndarray:
+        """τ (6, L, N) from ``rows`` (R, L, N) whose augmented rows are set (fills the value monomials)."""
+        self.value_block.evaluate(rows)
+        terms = rows[self.value_rows]
+        terms *= self.value_coef
+        return (self.value_onehot @ terms.reshape(terms.shape[0], -1)).reshape(6, *rows.shape[1:])
+
+    def derivatives(self, rows: np.ndarray, wrt_fins: bool) -> np.ndarray:
+        """∂τ/∂a (6, B, L, N) for a in ``_JAC_STATE`` (+ ``_JAC_FINS``: B = 8 or 12); call after :meth:`value`."""
+        self.jac_block.evaluate(rows)
+        width, n_vars = (self.jac_rows.shape[1], 12) if wrt_fins else (self.state_width, 8)
+        terms = rows[self.jac_rows[:, :width]]  # (6, W, L, N)
+        terms *= self.jac_coef[:, :width]
+        out = self.jac_onehot[:, :n_vars, :width] @ terms.reshape(6, width, -1)
+        return out.reshape(6, n_vars, *rows.shape[1:])
+
+
 class InfantePlant:
     """The INFANTE AUV surrogate: ``(f_v, f_ω) = f(v_r, ω, R, f_ctrl; Θ)`` for ``N`` parameter sets at once.
 
     Construction precomputes every dimensional coefficient and the inverse mass matrix ``(M_RB + M_A)⁻¹`` (N, 6, 6),
-    so one evaluation costs a fixed handful of array operations whatever ``N`` is.
+    so one evaluation costs a fixed handful of array operations whatever ``N`` is. The Jacobians are analytic
+    (:meth:`accelerations_and_jacobians`).
 
     params: a batch of parameter sets (default: one nominal set), or ``perturbation`` (level 0–3, or a float relative
     σ) with ``streams`` (:class:`navbench.rng.RunStreams`) to draw one perturbed set per run.
@@ -346,23 +470,16 @@ class InfantePlant:
         # Restoring: τ_rest = [(W − B) g_b; (W r_g − B r_b) × g_b] with g_b = Rᵀ e_z (down, in b).
         self._net_weight = params.weight_n - params.buoyancy_n  # (N,)
         self._restoring_arm = params.weight_n[:, None] * cg - params.buoyancy_n[:, None] * params.cb_b_m  # (N, 3) N m
+        # ∂τ_rest/∂g_b = [(W − B) I; [arm×]], stored (3, 6, 1, N) (g component, dof, lead, run) for the attitude rows.
+        dtau_dg = np.concatenate([self._net_weight[:, None, None] * np.eye(3), skew(self._restoring_arm)], axis=1)
+        self._dtau_dg = np.ascontiguousarray(dtau_dg.transpose(2, 1, 0)[:, :, None, :])
 
-        # τ − C q is linear in the parameters: τ = C φ(q, R, f_ctrl) + τ_crossflow, with φ the monomials of _TERMS and
-        # of the rigid-body/restoring terms. Build the gather indices (K, 4) and the coefficient matrix (N, 6, K) once.
+        # τ − C q is linear in the parameters: τ = Σ c(Θ) φ(q, R, f_ctrl) + τ_crossflow, with φ the monomials of _TERMS
+        # and of the rigid-body/restoring terms, held as sparse tables (see _SparsePolynomial).
         terms = [(dof, cols, r_k[power] * params.hydro[name]) for dof, name, power, cols in _TERMS]
         terms += _rigid_terms(mass, cg, params.inertia_diag_kg_m2, self._net_weight, self._restoring_arm,
                               self.added_mass if geo.added_mass_coriolis else None)
-        # Sorted by factor count, so the third and fourth factors multiply only the tail of the monomial vector.
-        terms.sort(key=lambda term: len(term[1]))
-        factors = np.full((len(terms), 4), _ONE)
-        coef = np.zeros((params.n_runs, 6, len(terms)))
-        for k, (dof, cols, value) in enumerate(terms):
-            factors[k, : len(cols)] = cols
-            coef[:, dof, k] = value
-        n_factors = np.array([len(cols) for _, cols, _ in terms])
-        self._factors = tuple(factors.T)  # four (K,) index arrays
-        self._tail3, self._tail4 = int(np.searchsorted(n_factors, 3)), int(np.searchsorted(n_factors, 4))
-        self._coef = coef
+        self._poly = _SparsePolynomial(terms, params.n_runs)
 
         # Propulsion: X_prop = r2 Cd0 (k n|k n| − u|u|) (the Cd0 term of _TERMS); ε(n) terms need u·ε(u, n).
         self._speed_per_rate = params.hydro["speed_per_rate_m"]  # (N,)
@@ -370,12 +487,29 @@ class InfantePlant:
         self._ct1 = c_t1
         self._eps_den = np.sqrt(c_t1 + 1.0) - 1.0
 
-        # Cross-flow strips (midpoint rule over the hull): positions x_s (S,) and ½ρ C_d h dx per strip (N, S).
+        # Cross-flow strips (midpoint rule over the hull): positions x_s (S,) and ½ρ C_d h dx per strip, stored
+        # (2, 1, 1, N) for the (component, strip, lead, run) arrays; strip-sum weights [1, x, x²] (3, S).
         n_strips = geo.crossflow_strips
         dx = length / n_strips
         self._x_strip = -length / 2.0 + dx * (np.arange(n_strips) + 0.5)
         self._cy = (0.5 * rho * params.hydro["Cdy"] * geo.crossflow_height_m * dx)[:, None]
         self._cz = (0.5 * rho * params.hydro["Cdz"] * geo.crossflow_breadth_m * dx)[:, None]
+        self._c_cross = np.stack([self._cy[:, 0], self._cz[:, 0]])[:, None, None, :]
+        self._strip_powers = self._x_strip[None, :] ** np.arange(3)[:, None]
+        # (a, b) = (v + x r, w − x q) = local_flow @ [v, r; w, q]: one small matmul for both components.
+        ones = np.ones(n_strips)
+        self._local_flow = np.stack([np.stack([ones, self._x_strip], -1), np.stack([ones, -self._x_strip], -1)])
+        # Flat gather/scatter plan of the strip sums into (column, dof) of the pre-M⁻¹ array: values, then Jacobian.
+        value_plan = [(0, dof, 3 * i + k, s) for dof, i, k, s in _CROSSFLOW_DOFS]
+        jac_plan = [(col, dof, 3 * (2 + 2 * i + j) + k + dk, s * sv)
+                    for dof, i, k, s in _CROSSFLOW_DOFS for col, j, dk, sv in _CROSSFLOW_VARS]
+        self._cross_value_plan = self._plan(value_plan)
+        self._cross_full_plan = self._plan(value_plan + jac_plan)
+
+    @staticmethod
+    def _plan(entries):
+        cols, dofs, src, sign = (np.array(x) for x in zip(*entries))
+        return cols, dofs, src, sign[:, None]
 
     @staticmethod
     def nominal_parameters(n_runs: int = 1) -> InfanteParameters:
@@ -390,53 +524,125 @@ class InfantePlant:
     def max_rate_rad_s(self) -> float:
         return self.params.geometry.max_rate_rad_s
 
-    # ---------------------------------------------------------------------------------------------------------------
+    # -- evaluation core ---------------------------------------------------------------------------------------------
+
+    def _augmented_rows(self, vel_b, omega_b, mat_eb, fctrl, with_jac: bool):
+        """Rows (R, L, N) with the 16 augmented variables set, and (if with_jac) the propeller-term derivatives.
+
+        Inputs (L, N, ·). Returns ``rows, (∂(uε)/∂u, ∂(uε)/∂n, ∂prop/∂u, ∂prop/∂n)`` (each (L, N), or None).
+        """
+        rows = np.empty((self._poly.n_rows, *vel_b.shape[:-1]))
+        rows[_ONE] = 1.0
+        rows[_U : _W + 1] = vel_b.transpose(2, 0, 1)
+        rows[_P : _R + 1] = omega_b.transpose(2, 0, 1)
+        rows[_DB2 : _DR + 1] = fctrl[..., :4].transpose(2, 0, 1)
+        rows[_DB2] *= _PLANE_SCALE[0]
+        rows[_GX : _GZ + 1] = mat_eb[..., 2, :].transpose(2, 0, 1)  # g_b = Rᵀ e_z: the third row of R
+
+        # u·ε(u, n) of the NPS propeller-wake terms, written without 1/u: with η = k n/u,
+        # u ε = −u + sgn(n) (√(u² + C_t1 k n|k n| sgn u) − |u|) / (√(C_t1 + 1) − 1); zero at the design point η = 1.
+        u, n = rows[_U], fctrl[..., 4]  # (L, N)
+        k = self._speed_per_rate
+        k_n = k * n
+        abs_kn, abs_u = np.abs(k_n), np.abs(u)
+        sgn_u = np.where(u >= 0.0, 1.0, -1.0)  # sgn(0) = +1, so d|u|/du = sgn_u is the right derivative at u = 0
+        inner = u * u + self._ct1 * k_n * abs_kn * sgn_u
+        root = np.sqrt(np.maximum(inner, 0.0))
+        sgn_n_den = np.sign(n) / self._eps_den
+        rows[_UEPS] = -u + sgn_n_den * (root - abs_u)
+        rows[_PROP] = k_n * abs_kn - u * abs_u
+        if not with_jac:
+            return rows, None
+        # ∂root = ∂inner / (2 root); where the radicand is clipped (inner ≤ 0) the clipped root is flat: 1/∞ = 0.
+        inv_root = 1.0 / np.where(inner > 0.0, root, np.inf)
+        d_ueps_du = -1.0 + sgn_n_den * (u * inv_root - sgn_u)
+        d_ueps_dn = sgn_n_den * (self._ct1 * k * abs_kn * sgn_u) * inv_root
+        return rows, (d_ueps_du, d_ueps_dn, -2.0 * abs_u, 2.0 * k * abs_kn)
+
+    def _crossflow(self, rows: np.ndarray, out: np.ndarray, with_jac: bool) -> None:
+        """Add the strip-theory cross-flow drag (and its velocity Jacobian) into ``out`` (6, X, L, N) in place.
+
+        At strip x the local cross-flow is ``(a, b) = (v + x r, w − x q)``; with ``s = |(a, b)|`` and
+        ``D = (c_y a² + c_z b²)/s`` the strip force is ``−D (a, b)``; Y, Z sum it, M = −Σ x Z_s, N = Σ x Y_s. Its
+        Jacobian in (a, b) is ``−(D I + (a, b)ᵀ (D_a, D_b))`` with ``D_j = j (2 c_j − D/s)/s`` — C¹ everywhere (the
+        force is O(s²)), smooth except where a strip's (a, b) = 0, where the second derivative jumps.
+        """
+        lead = rows.shape[1:]
+        n_strips = self._x_strip.size
+        ab = (self._local_flow @ rows[_CROSSFLOW_ROWS].reshape(2, 2, -1)).reshape(2, n_strips, *lead)  # (2, S, L, N)
+        ab2 = ab * ab
+        s2 = ab2[0] + ab2[1]
+        s2 += 1e-30  # only guards 0/0 at zero cross-flow (the drag and its Jacobian are 0 there)
+        inv_s = np.sqrt(s2)
+        np.divide(1.0, inv_s, out=inv_s)
+        ab2 *= self._c_cross
+        drag = ab2[0]
+        drag += ab2[1]
+        drag *= inv_s  # D (S, L, N)
+        stack = np.empty((6 if with_jac else 2, n_strips, *lead))
+        np.multiply(drag, ab, out=stack[:2])
+        if with_jac:
+            grad = 2.0 * self._c_cross - drag * inv_s  # (2, S, L, N): D_j = a_j (2 c_j − D/s)/s
+            grad *= ab
+            grad *= inv_s
+            np.multiply(ab[:, None], grad[None], out=stack[2:].reshape(2, 2, n_strips, *lead))
+            stack[2] += drag
+            stack[5] += drag
+        sums = self._strip_powers @ stack.reshape(len(stack), n_strips, -1)
+        cols, dofs, src, sign = self._cross_full_plan if with_jac else self._cross_value_plan
+        out[dofs, cols] += (sign * sums.reshape(-1, sums.shape[-1])[src]).reshape(len(src), *lead)
+
+    def _evaluate(self, vel_b, omega_b, mat_eb, fctrl, order: int) -> np.ndarray:
+        """``q̇`` and (order 1) ∂q̇/∂(v_b, ω, δλ), (order 2) also ∂q̇/∂f_ctrl, as (…, N, 6, X), X = 1, 10 or 15.
+
+        order 0 returns τ − C q (…, N, 6) instead (no M⁻¹).
+        """
+        lead, n = vel_b.shape[:-2], vel_b.shape[-2]
+
+        def flat(x, tail):  # (…, N, tail) -> (L, N, tail), broadcasting to vel_b's leading axes
+            if x.shape[:-len(tail)] != (*lead, n):
+                x = np.broadcast_to(x, (*lead, n, *tail))
+            return x.reshape(-1, n, *tail)
+
+        vel, omega, mat, ctrl = flat(vel_b, (3,)), flat(omega_b, (3,)), flat(mat_eb, (3, 3)), flat(fctrl, (5,))
+        rows, dprop = self._augmented_rows(vel, omega, mat, ctrl, with_jac=order > 0)
+        tau = self._poly.value(rows)
+        if order == 0:
+            self._crossflow(rows, tau[:, None], with_jac=False)
+            return tau.transpose(1, 2, 0).reshape(*lead, n, 6)
+
+        n_cols = _N_COLS_STATE if order == 1 else _N_COLS_FULL
+        jac = self._poly.derivatives(rows, wrt_fins=order == 2)  # (6, B, L, N)
+        pre = np.empty((6, n_cols, *tau.shape[1:]))  # (6, X, L, N): ∂τ columns before M⁻¹
+        pre[:, _COL_VALUE] = tau
+        pre[:, 1:7] = jac[:, :6]
+        d_ueps_du, d_ueps_dn, d_prop_du, d_prop_dn = dprop
+        j_ueps, j_prop = jac[:, 6], jac[:, 7]  # chain rule through u·ε(u, n) and the propeller term
+        pre[:, 1] += j_ueps * d_ueps_du + j_prop * d_prop_du
+        # Attitude (left perturbation exp([ε×]) R, ε in e): ∂g_b/∂ε = Rᵀ[e_z×] = [R₁ᵀ, −R₀ᵀ, 0] (rows R_i of R).
+        rows_r = mat[..., :2, :].transpose(2, 3, 0, 1)  # (2, 3, L, N)
+        dtau_dg = self._dtau_dg
+        pre[:, 7] = (dtau_dg * rows_r[1][:, None]).sum(0)
+        pre[:, 8] = (dtau_dg * rows_r[0][:, None]).sum(0)
+        pre[:, 8] *= -1.0
+        pre[:, 9] = 0.0  # yaw leaves g_b unchanged
+        if order == 2:
+            pre[:, 10:14] = jac[:, 8:12]
+            pre[:, 14] = j_ueps * d_ueps_dn + j_prop * d_prop_dn
+        self._crossflow(rows, pre, with_jac=True)
+        # One batched (N, 6, 6) @ (N, 6, X) product on a run-major copy (strided operands make matmul 5x slower).
+        out = np.matmul(self.mass_matrix_inv, np.ascontiguousarray(pre.transpose(2, 3, 0, 1)))
+        return out.reshape(*lead, n, 6, n_cols)
+
+    # -- public evaluation -------------------------------------------------------------------------------------------
 
     def generalized_force(self, vel_b, omega_b, mat_eb, fctrl) -> np.ndarray:
         """Right-hand side ``τ − C_RB(q_r) q_r`` (…, N, 6) in N and N m; inputs (…, N, 3|3×3|5), water-relative."""
-        u, v, w = vel_b[..., 0], vel_b[..., 1], vel_b[..., 2]
-        n = fctrl[..., 4]
-        k_n = self._speed_per_rate * n
-        # u·ε(u, n) of the NPS propeller-wake terms, written without 1/u: with η = k n/u,
-        # u ε = −u + sgn(n) (√(u² + C_t1 k n|k n| sgn u) − |u|) / (√(C_t1 + 1) − 1); zero at the design point η = 1.
-        sgn_u = np.where(u >= 0.0, 1.0, -1.0)
-        root = np.sqrt(np.maximum(u * u + self._ct1 * k_n * np.abs(k_n) * sgn_u, 0.0))
-        u_eps = -u + np.sign(n) * (root - np.abs(u)) / self._eps_den
-        prop = k_n * np.abs(k_n) - u * np.abs(u)
-
-        aug = np.concatenate(
-            [np.ones(vel_b.shape[:-1] + (1,)), vel_b, omega_b, fctrl[..., :4] * _PLANE_SCALE,
-             u_eps[..., None], prop[..., None], mat_eb[..., 2, :]],  # g_b = Rᵀ e_z: the third row of R
-            axis=-1,
-        )  # (…, N, 16)
-        lead, n_runs = aug.shape[:-2], aug.shape[-2]
-        # Variables first (16, L, N): gathering whole rows is several times faster than gathering along the last axis.
-        aug = np.ascontiguousarray(aug.reshape(-1, n_runs, _N_AUG).transpose(2, 0, 1))
-        f0, f1, f2, f3 = self._factors
-        t3, t4 = self._tail3, self._tail4
-        mono = aug[f0] * aug[f1]  # (K, L, N)
-        mono[t3:] *= aug[f2[t3:]]
-        mono[t4:] *= aug[f3[t4:]]
-        tau = self._coef @ mono.transpose(2, 0, 1)  # (N, 6, K) @ (N, K, L) -> (N, 6, L)
-        tau = tau.transpose(2, 0, 1).reshape(*lead, n_runs, 6)
-
-        # Strip-theory cross-flow drag: local cross-flow (v + x r, w − x q) at each strip, drag ∝ |·|² along it.
-        x = self._x_strip
-        v_loc = v[..., None] + x * omega_b[..., 2, None]
-        w_loc = w[..., None] - x * omega_b[..., 1, None]
-        speed = np.sqrt(v_loc * v_loc + w_loc * w_loc + 1e-30)  # the 1e-30 only guards 0/0 (the drag is C¹ at 0)
-        drag = (self._cy * v_loc * v_loc + self._cz * w_loc * w_loc) / speed
-        d_y, d_z = -drag * v_loc, -drag * w_loc
-        tau[..., 1] += d_y.sum(-1)
-        tau[..., 2] += d_z.sum(-1)
-        tau[..., 4] -= d_z @ x
-        tau[..., 5] += d_y @ x
-
-        return tau
+        return self._evaluate(vel_b, omega_b, mat_eb, fctrl, order=0)
 
     def q_dot(self, vel_b, omega_b, mat_eb, fctrl) -> np.ndarray:
         """``q̇_r = (M_RB + M_A)⁻¹ (τ − C q)`` stacked ``[f_v, f_ω]`` (…, N, 6)."""
-        tau = self.generalized_force(vel_b, omega_b, mat_eb, fctrl)
+        tau = self._evaluate(vel_b, omega_b, mat_eb, fctrl, order=0)
         return np.einsum("nij,...nj->...ni", self.mass_matrix_inv, tau)
 
     def accelerations(self, vel_b, omega_b, mat_eb, fctrl) -> tuple[np.ndarray, np.ndarray]:
@@ -457,21 +663,47 @@ class InfantePlant:
         tau = self.generalized_force(vel_b, omega_b, mat_eb, fctrl)
         return np.einsum("nij,...nj->...ni", self.mass_matrix_inv[:, 3:], tau)
 
-    # ---------------------------------------------------------------------------------------------------------------
+    # -- Jacobians ---------------------------------------------------------------------------------------------------
 
-    #: Central-difference steps for velocity (m/s), angular rate (rad/s), fins (rad) and propeller rate (rad/s).
-    #: The model is polynomial of degree ≤ 4 in these except for the ε(n) and cross-flow terms, so the truncation
-    #: error h²/6·f''' is ~1e-11 relative at h = 1e-5, and the rounding error eps·|τ|/(|M| h) ~ 1e-10 m/s² per unit.
-    JACOBIAN_STEPS = (1e-5, 1e-5, 1e-5, 1e-3)
+    def accelerations_and_jacobians(self, vel_b, omega_b, mat_eb, fctrl, *, wrt_fctrl: bool = False):
+        """``(f_v, f_ω, jac)`` with the analytic Jacobians of ``q̇_r = [f_v; f_ω]`` (rows), in one evaluation.
+
+        Inputs as :meth:`accelerations` (…, N, ·). ``jac``: ``{"vel": (…, N, 6, 3), "omega": (…, N, 6, 3),
+        "att": (…, N, 6, 3)}`` (+ ``"fctrl": (…, N, 6, 5)`` if ``wrt_fctrl``), all views of one array. ``att`` is
+        w.r.t. the left perturbation ``R(δλ) = exp([δλ×]) R`` (δλ in e, as the estimate's error of :mod:`navbench`);
+        only the restoring forces depend on it, and ``∂(Rᵀ e_z)/∂δλ = Rᵀ[e_z×]``.
+
+        Every term is polynomial in (v, ω, f_ctrl, g_b) except the cross-flow strips (C¹, smooth away from a strip's
+        zero cross-flow) and the propeller terms ``|u|``, ``sgn u``, ``sgn n`` and ``√(·)``: at ``u = 0`` the model
+        itself jumps (u·ε switches branch) and the Jacobian returned is the ``u ≥ 0`` one-sided derivative; where the
+        radicand of u·ε is clipped at 0 (reversed flow through the propeller) its derivative is taken as 0, and next
+        to that boundary it grows like 1/√(radicand).
+        """
+        out = self._evaluate(vel_b, omega_b, mat_eb, fctrl, order=2 if wrt_fctrl else 1)
+        jac = {"vel": out[..., _COL_VEL], "omega": out[..., _COL_OMEGA], "att": out[..., _COL_ATT]}
+        if wrt_fctrl:
+            jac["fctrl"] = out[..., _COL_FCTRL]
+        return out[..., :3, _COL_VALUE], out[..., 3:, _COL_VALUE], jac
 
     def jacobians(self, vel_b, omega_b, mat_eb, fctrl) -> dict[str, np.ndarray]:
-        """Jacobians of ``q̇_r = [f_v; f_ω]`` (rows) at the given point, for every run in one vectorised call.
+        """Analytic Jacobians of ``q̇_r = [f_v; f_ω]`` (rows) at the given point, for every run in one vectorised call.
 
-        Returns ``{"vel": (N, 6, 3), "omega": (N, 6, 3), "fctrl": (N, 6, 5), "att": (N, 6, 3)}``. ``vel``, ``omega``,
-        ``fctrl`` are central differences (the 2·11 perturbed inputs stacked on a leading axis, one plant call);
-        ``att`` is analytic: attitude enters only the restoring forces, and for the left perturbation
-        ``R(δλ) = exp([δλ×]) R`` (δλ in e, as the estimate's error of :mod:`navbench`),
-        ``∂(Rᵀ e_z)/∂δλ = Rᵀ [e_z×]``.
+        Returns ``{"vel": (N, 6, 3), "omega": (N, 6, 3), "fctrl": (N, 6, 5), "att": (N, 6, 3)}``; see
+        :meth:`accelerations_and_jacobians` (``att``: left perturbation ``exp([δλ×]) R``, δλ in e).
+        """
+        return self.accelerations_and_jacobians(vel_b, omega_b, mat_eb, fctrl, wrt_fctrl=True)[2]
+
+    #: Central-difference steps of :meth:`finite_difference_jacobians` for velocity (m/s), angular rate (rad/s), fins
+    #: (rad) and propeller rate (rad/s). The model is polynomial of degree ≤ 4 in these except for the ε(n) and
+    #: cross-flow terms, so the truncation error h²/6·f''' is ~1e-11 relative at h = 1e-5, and the rounding error
+    #: eps·|τ|/(|M| h) ~ 1e-10 m/s² per unit.
+    JACOBIAN_STEPS = (1e-5, 1e-5, 1e-5, 1e-3)
+
+    def finite_difference_jacobians(self, vel_b, omega_b, mat_eb, fctrl) -> dict[str, np.ndarray]:
+        """Central-difference ``vel``, ``omega``, ``fctrl`` Jacobians (and the analytic ``att``), as :meth:`jacobians`.
+
+        The 2·11 perturbed inputs are stacked on a leading axis (one plant call). Kept as a cross-check and a
+        baseline for ``benchmarks/bench_plant.py``; inputs (N, ·).
         """
         h_v, h_w, h_fin, h_n = self.JACOBIAN_STEPS
         steps = np.array([h_v] * 3 + [h_w] * 3 + [h_fin] * 4 + [h_n])
@@ -492,4 +724,3 @@ class InfantePlant:
             "fctrl": jac[..., 6:11],
             "att": self.mass_matrix_inv @ dtau,
         }
-

@@ -50,11 +50,19 @@ _H_ATT = 1e-5
 
 
 def plant_jacobians(plant, vel_b, omega_b, mat_eb, fctrl):
-    """Central-difference Jacobians of (f_v, f_ω) w.r.t. v_b, ω and the attitude (left perturbation exp(ε) R).
+    """Jacobians of (f_v, f_ω) w.r.t. v_b, ω and the attitude (left perturbation exp(ε) R).
 
     All inputs batched (N, ...). Returns ``f_v, f_ω`` (N, 3) and a dict of (N, 3, 3) blocks
-    ``vv, vw, vR, wv, ww, wR`` (first letter: which of f_v / f_ω; second: with respect to v, ω, R).
+    ``vv, vw, vR, wv, ww, wR`` (first letter: which of f_v / f_ω; second: with respect to v, ω, R). Uses the plant's
+    analytic ``accelerations_and_jacobians`` (one evaluation) when it has one, else 18 central differences.
     """
+    analytic = getattr(plant, "accelerations_and_jacobians", None)
+    if analytic is not None:
+        f_v, f_w, jac = analytic(vel_b, omega_b, mat_eb, fctrl)  # jac[...]: (N, 6, 3), rows [f_v; f_ω]
+        blocks = {}
+        for wrt, key in (("v", "vel"), ("w", "omega"), ("R", "att")):
+            blocks["v" + wrt], blocks["w" + wrt] = jac[key][:, :3], jac[key][:, 3:]
+        return f_v, f_w, blocks
     f_v, f_w = plant.accelerations(vel_b, omega_b, mat_eb, fctrl)
     n = vel_b.shape[0]
     eye = np.eye(3)
