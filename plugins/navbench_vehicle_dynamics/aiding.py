@@ -29,9 +29,10 @@ per-sample white noise of PSD ``q_a``, ``q_g`` (σ² dt_h) the step's process no
 and ``R`` holds ``Cov(n̄_ω) = q_g/dt``, ``Cov(n̄_a) = q_a/dt`` plus the model-error variance of ``f_v``
 (``accel_model_sd_mps2``). ``cross_covariance = false`` drops M (the plain update) for comparison.
 
-Jacobians ``A`` and ``J_R`` are central finite differences of the plant, batched over runs, evaluated once per step at
-the a-priori estimate and reused for the next step's extra-state rows (documented approximation: the F rows are
-linearised at the previous a-priori rather than the a-posteriori point, a difference of one correction).
+Jacobians ``A`` and ``J_R`` come from the plant's analytic ``accelerations_and_jacobians`` when it has one (central
+finite differences otherwise), evaluated once per step at the a-priori estimate and reused for the next step's
+extra-state rows (a documented approximation: those F rows are linearised at the previous a-priori rather than the
+a-posteriori point, a difference of one correction).
 """
 
 from __future__ import annotations
@@ -180,13 +181,16 @@ class VehicleDynamicsAiding:
         return ErrorModel(F=F, G=G, psd={"vd_omega_model": np.full(3, self.omega_model_psd)})
 
     def _rk4(self, omega, vel_vd, vel_b, mat, fctrl):
-        """RK4 over one filter step: ω̇ = f_ω(ω, v̂_b, R̂, u) with v̂_b, R̂, u held; the VD velocity integrates f_v too."""
+        """RK4 over one filter step: ω̇ = f_ω(ω, v̂_b, R̂, u) with v̂_b, R̂, u held; the VD velocity integrates f_v too.
+
+        Both evaluations of a stage go to the plant as one stacked (2, N, ...) call: the filter's (v̂_b, ω) and the
+        diagnostic (v_VD, ω).
+        """
         dt = self.dt
 
         def rates(w, v_vd):
-            _, f_w = self.plant.accelerations(vel_b, w, mat, fctrl)
-            f_vd, _ = self.plant.accelerations(v_vd, w, mat, fctrl)
-            return f_w, f_vd
+            f_v, f_w = self.plant.accelerations(np.stack([vel_b, v_vd]), np.stack([w, w]), mat, fctrl)
+            return f_w[0], f_v[1]
 
         k1w, k1v = rates(omega, vel_vd)
         k2w, k2v = rates(omega + 0.5 * dt * k1w, vel_vd + 0.5 * dt * k1v)
