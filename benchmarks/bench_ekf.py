@@ -1,0 +1,174 @@
+"""Cost of one EKF step (predict + one 9-row correlated update) per run, 18-state layout (15 base + ``omega``).
+
+Run:  OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/bench_ekf.py [--profile]
+
+The structure is the paper's: strapdown F (pos-vel I, vel-att, vel-bias_acc, att-bias_gyro), ``omega`` rows dense
+to vel, att, bias_gyro, omega; H of 9 rows on vel, att, bias_acc, bias_gyro, omega; M non-zero on vel and att rows.
+Prints µs per run-step at N = 1, 10, 100, 1000 and the machine (CPU, numpy, BLAS). Timing: best of several repeats
+of a block of steps (the minimum is the least disturbed by other processes on a shared machine).
+"""
+
+from __future__ import annotations
+
+import os
+
+# One core, as the target is stated per core; set before numpy loads OpenBLAS. An explicit setting wins.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import io  # noqa: E402
+import platform  # noqa: E402
+import time  # noqa: E402
+from contextlib import redirect_stdout  # noqa: E402
+
+import numpy as np  # noqa: E402
+from scipy.spatial.transform import Rotation  # noqa: E402
+
+from navbench.ekf import ErrorStateEKF, discretize_taylor, model_to_dense, predict_dense  # noqa: E402
+from navbench.protocols import AidingResult, ErrorLayout, ErrorModel  # noqa: E402
+from navbench.so3 import skew  # noqa: E402
+
+LAYOUT = ErrorLayout().extended((("omega", 3),))
+DT = 0.02  # s, the paper's filter rate (50 Hz)
+M_ROWS = 9
+
+
+def make_problem(n_runs: int, seed: int = 0):
+    """A realistic model, aiding result and initial covariance for ``n_runs`` runs."""
+    rng = np.random.default_rng(seed)
+    mat_eb = Rotation.random(n_runs, random_state=seed).as_matrix()
+    f_e = np.einsum("nij,nj->ni", mat_eb, np.array([0.2, -0.1, -9.8]) + rng.normal(0, 0.5, (n_runs, 3)))
+    eye = np.eye(3)
+    model = ErrorModel(
+        F={
+            ("pos", "vel"): eye,
+            ("vel", "att"): -skew(f_e),
+            ("vel", "bias_acc"): -mat_eb,
+            ("att", "bias_gyro"): -mat_eb,
+            ("omega", "vel"): rng.normal(0, 0.3, (n_runs, 3, 3)),
+            ("omega", "att"): rng.normal(0, 0.3, (n_runs, 3, 3)),
+            ("omega", "bias_gyro"): rng.normal(0, 0.3, (n_runs, 3, 3)),
+            ("omega", "omega"): rng.normal(0, 0.3, (n_runs, 3, 3)) - 2 * eye,
+        },
+        G={
+            ("vel", "acc"): mat_eb,
+            ("att", "gyro"): mat_eb,
+            ("bias_acc", "acc_rw"): -eye,
+            ("bias_gyro", "gyro_rw"): -eye,
+            ("omega", "vd"): eye,
+        },
+        psd={
+            "acc": np.full(3, 1e-3**2),
+            "gyro": np.full(3, 1e-4**2),
+            "acc_rw": np.full(3, 1e-8),
+            "gyro_rw": np.full(3, 1e-10),
+            "vd": np.full(3, 1e-4),
+        },
+    )
+    H = {name: rng.normal(0, 1, (n_runs, M_ROWS, 3)) for name in ("vel", "att", "bias_acc", "bias_gyro", "omega")}
+    # M = E[w vᵀ] of a residual that re-uses the IMU noise (v = B w + v0): consistent with Qd (M = Qd B) and R ≥ I.
+    qd_vel, qd_att = model.psd["acc"][0] * DT, model.psd["gyro"][0] * DT
+    cross = {name: q * rng.normal(0, 1, (n_runs, 3, M_ROWS)) for name, q in (("vel", qd_vel), ("att", qd_att))}
+    L = rng.normal(0, 0.3, (n_runs, M_ROWS, M_ROWS))
+    R = L @ L.transpose(0, 2, 1) + np.eye(M_ROWS)
+    result = AidingResult(
+        z=rng.normal(0, 1, (n_runs, M_ROWS)), H=H, R=R, valid=np.ones(n_runs, bool), cross_cov=cross
+    )
+    std = np.array([5, 5, 5, 0.5, 0.5, 0.5, 0.02, 0.02, 0.02, 0.1, 0.1, 0.1, 0.08, 0.08, 0.08, 0.05, 0.05, 0.05])
+    P0 = np.broadcast_to(np.diag(std**2), (n_runs, LAYOUT.size, LAYOUT.size))
+    return model, result, P0
+
+
+def _best(fn, steps: int, repeats: int) -> float:
+    """Best wall time of ``steps`` calls of ``fn``, over ``repeats`` blocks (s per call)."""
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            fn()
+        best = min(best, time.perf_counter() - t0)
+    return best / steps
+
+
+def time_steps(n_runs: int, steps: int, repeats: int) -> dict[str, float]:
+    """µs per run of a whole step (predict + update + reset), and of predict and update alone."""
+    model, result, P0 = make_problem(n_runs)
+    ekf = ErrorStateEKF(LAYOUT, P0)
+
+    def step():
+        ekf.predict(model, DT)
+        ekf.update(result)
+        ekf.reset()
+
+    step()  # builds and caches the plans and scratch arrays
+    out = {
+        "step": _best(step, steps, repeats),
+        "predict": _best(lambda: ekf.predict(model, DT), steps, repeats),
+        "update": _best(lambda: (ekf.update(result), ekf.reset()), steps, repeats),
+    }
+    assert not ekf.diverged.any()
+    return {k: v / n_runs * 1e6 for k, v in out.items()}
+
+
+def time_dense_predict(n_runs: int, steps: int, repeats: int) -> dict[str, float]:
+    """µs per run of the dense alternative (Φ, Qd by the same series, then ΦPΦᵀ + Qd) against the block predict.
+
+    The dense timing starts from ready dense F and Qc (no assembly), which favours it.
+    """
+    model, _, P0 = make_problem(n_runs)
+    ekf = ErrorStateEKF(LAYOUT, P0)
+    F, Qc = model_to_dense(model, LAYOUT, n_runs)
+    x, P = ekf.x.copy(), ekf.P.copy()
+    dense = _best(lambda: predict_dense(x, P, *discretize_taylor(F, Qc, DT)), steps, repeats)
+    block = _best(lambda: ekf.predict(model, DT), steps, repeats)
+    return {"dense predict": dense / n_runs * 1e6, "block predict": block / n_runs * 1e6}
+
+
+def machine() -> str:
+    cpu = "unknown"
+    try:
+        with open("/proc/cpuinfo") as fh:
+            cpu = next(line.split(":", 1)[1].strip() for line in fh if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    buf = io.StringIO()
+    with redirect_stdout(buf):
+        np.show_config()
+    blas = next((line.strip() for line in buf.getvalue().splitlines() if "openblas configuration" in line), "")
+    env = {k: os.environ.get(k) for k in ("OPENBLAS_NUM_THREADS", "OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE")}
+    return (
+        f"CPU: {cpu} ({os.cpu_count()} logical cores) · Python {platform.python_version()} · numpy {np.__version__}"
+        f"\nBLAS: {blas or 'see numpy.show_config()'} · env {env}"
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--profile", action="store_true", help="cProfile the N=100 case instead")
+    parser.add_argument("--compare-dense", action="store_true", help="also time the dense predict")
+    parser.add_argument("--runs", type=int, nargs="*", default=[1, 10, 100, 1000])
+    args = parser.parse_args()
+    print(machine())
+    if args.profile:
+        import cProfile
+        import pstats
+
+        cProfile.runctx("time_steps(100, 300, 1)", globals(), {"time_steps": time_steps}, "/tmp/bench_ekf.prof")
+        pstats.Stats("/tmp/bench_ekf.prof").sort_stats("tottime").print_stats(25)
+        return
+    print(f"{'N':>6} {'step':>8} {'predict':>8} {'update':>8}   µs per run (step = predict + 9-row update + reset)")
+    for n_runs in args.runs:
+        steps = min(2000, max(20, 20000 // n_runs))
+        t = time_steps(n_runs, steps, 5)
+        print(f"{n_runs:>6} {t['step']:>8.2f} {t['predict']:>8.2f} {t['update']:>8.2f}")
+    if args.compare_dense:
+        print(f"{'N':>6} {'dense':>8} {'block':>8}   µs per run, predict only")
+        for n_runs in args.runs:
+            steps = min(2000, max(20, 20000 // n_runs))
+            t = time_dense_predict(n_runs, steps, 5)
+            print(f"{n_runs:>6} {t['dense predict']:>8.2f} {t['block predict']:>8.2f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,706 @@
+"""Batched error-state EKF for direct-feedback INS aiding (paper §II, Fig. 1, Remark 1).
+
+The filter estimates the INS error ``δx`` (blocks of an :class:`~navbench.protocols.ErrorLayout`) for ``N`` Monte Carlo
+runs at once. Every array is batch-first: ``x (N, n)``, ``P (N, n, n)``. One filter step is
+
+1. :meth:`ErrorStateEKF.predict` with the continuous error model ``δẋ = F δx + G w`` in block form (the propagator's
+   rows plus the rows of any extra blocks, e.g. the embedded vehicle dynamics' ``omega``);
+2. :meth:`ErrorStateEKF.update` once per aiding source (blocked, sources applied one after the other), with the
+   correlated-noise form of Simon (2006, §7.1) when the source gives ``M = E[w_{k-1} v_kᵀ]`` (paper Remark 1):
+   ``S = HPHᵀ + HM + MᵀHᵀ + R``, ``K = (PHᵀ + M) S⁻¹``, ``x ← x + K(z − Hx)``, ``P ← P − K(HP + Mᵀ)``;
+3. :meth:`ErrorStateEKF.reset`: hand the estimate to the caller, which corrects the INS (paper eq. 7), and zero ``x``.
+
+Discretisation (``A = F dt``, ``Qc = G diag(psd) Gᵀ``). The time loop uses a series that agrees with the exact
+(Van Loan) result through third order in ``dt``::
+
+    Φ  = I + Ψ,   Ψ = A + A²/2 + A³/6
+    Qd = Qc dt + [(Ψ/3 + A/6) Qc dt + transpose] + Ψ Qc Ψᵀ dt/3
+
+(the exact Qd = ∫₀^dt Φ(s) Qc Φ(s)ᵀ ds = Qc dt + [(A/2 + A²/6) Qc + transpose] dt + A Qc Aᵀ dt/3 + O(dt⁴); this
+grouping lets the filter fold Qd into the products it needs for ΦPΦᵀ anyway). The errors are bounded by
+``‖Φ − e^A‖ ≤ ‖A‖⁴ e^‖A‖ / 24`` and ``‖Qd − Qd_exact‖ ≤ ‖Qc‖ dt ‖A‖³ e^{2‖A‖}`` (any sub-multiplicative norm), and
+both shrink as dt⁴. For the INS error model at the paper's 50 Hz (dt = 0.02 s, |f| ≈ 10 m/s², ‖A‖ ≈ 0.2) they are
+below 1e-5 (Φ) and 1e-4 of ‖Qd‖; the strapdown F alone is nilpotent (A⁴ = 0), so Φ is exact there and the error
+comes from blocks with dynamics of their own (``omega``). :func:`van_loan` is the exact dense reference,
+:func:`discretize_taylor` the same series on dense matrices.
+
+Sparsity. Φ is never formed: every product contracts only over the columns ``c`` that F reads (the INS + ``omega``
+layout's F never reads ``pos``), writes a whole contiguous array, and P's prediction needs six such products
+(:meth:`_PredictPlan.run`). Measured against the dense series (two 18x18 triple products plus the Qd terms), the
+block form is 1.3-3x faster at N ≥ 100 runs (``benchmarks/ekf.md``).
+
+Update. ``S = LLᵀ`` by LAPACK's batched Cholesky; with ``W = L⁻¹(PHᵀ + M)ᵀ`` the gain step is
+``x += Wᵀ(L⁻¹ν)``, ``P −= WᵀW``, ``NIS = |L⁻¹ν|²``: S⁻¹ is never formed and the decrement is PSD.
+
+Divergence. A run whose ``x`` or ``P`` would become non-finite or lose a variance (checked on every predict and
+update before anything is written, cheap), whose innovation covariance ``S`` is not positive definite, or whose
+``P`` fails a Cholesky test of its correlation matrix (every ``pd_check_every`` predicts, default 50 = 1 s at
+50 Hz: the test costs about half a predict) is flagged in :attr:`ErrorStateEKF.diverged` and frozen at its last good
+``x, P``; the rest of the batch goes on. Nothing raises because one run diverged.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from navbench.protocols import AidingResult, ErrorLayout, ErrorModel
+
+LayoutLike = ErrorLayout | Sequence[tuple[str, int]]
+
+#: Added to the diagonal of P's correlation matrix in the periodic Cholesky test. Rounding leaves eigenvalues of a
+#: PSD 18x18 correlation matrix above about −n·eps·n ≈ −1e-13; a real loss of definiteness is far below −1e-10.
+PD_JITTER = 1e-10
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Block <-> dense helpers
+# ----------------------------------------------------------------------------------------------------------------
+
+
+def _blocks_of(layout: LayoutLike) -> tuple[tuple[str, int], ...]:
+    return layout.blocks if isinstance(layout, ErrorLayout) else tuple(layout)
+
+
+def _block_slices(layout: LayoutLike) -> tuple[dict[str, slice], int]:
+    """``{block: slice into the stacked vector}`` and the total size."""
+    slices, start = {}, 0
+    for name, size in _blocks_of(layout):
+        slices[name] = slice(start, start + size)
+        start += size
+    return slices, start
+
+
+def _runs_of(arrays, n_runs: int | None) -> int:
+    """The run count: ``n_runs`` if given, else the leading axis of the first batched (3-D) block, else 1."""
+    if n_runs is not None:
+        return n_runs
+    for arr in arrays:
+        if np.ndim(arr) == 3:
+            return np.shape(arr)[0]
+    return 1
+
+
+def blocks_to_dense(
+    blocks: Mapping[tuple[str, str], np.ndarray],
+    layout_rows: LayoutLike,
+    layout_cols: LayoutLike,
+    n_runs: int | None = None,
+) -> np.ndarray:
+    """Dense ``(N, n_rows, n_cols)`` matrix from ``{(row_block, col_block): (N, r, c) | (r, c)}``; missing = 0."""
+    rows, n_r = _block_slices(layout_rows)
+    cols, n_c = _block_slices(layout_cols)
+    n = _runs_of(blocks.values(), n_runs)
+    out = np.zeros((n, n_r, n_c))
+    for (row, col), blk in blocks.items():
+        out[:, rows[row], cols[col]] = blk
+    return out
+
+
+def jacobian_to_dense(H: Mapping[str, np.ndarray], layout: LayoutLike, m: int, n_runs: int | None = None):
+    """Dense ``(N, m, n)`` measurement Jacobian from ``{state_block: (N, m, size)}``."""
+    return blocks_to_dense({("z", k): v for k, v in H.items()}, (("z", m),), layout, n_runs)
+
+
+def cross_cov_to_dense(M: Mapping[str, np.ndarray], layout: LayoutLike, m: int, n_runs: int | None = None):
+    """Dense ``(N, n, m)`` process/measurement noise cross-covariance from ``{state_block: (N, size, m)}``."""
+    return blocks_to_dense({(k, "z"): v for k, v in M.items()}, layout, (("z", m),), n_runs)
+
+
+def noise_to_dense(
+    G: Mapping[tuple[str, str], np.ndarray],
+    psd: Mapping[str, np.ndarray],
+    layout: LayoutLike,
+    n_runs: int | None = None,
+) -> np.ndarray:
+    """Continuous process-noise PSD ``Qc = G diag(psd) Gᵀ`` ``(N, n, n)`` (state units² / s)."""
+    noises = {name: np.shape(p)[-1] for name, p in psd.items()}
+    n = _runs_of(list(G.values()) + [p[:, None] for p in psd.values() if np.ndim(p) == 2], n_runs)
+    G_dense = blocks_to_dense(G, layout, tuple(noises.items()), n)
+    psd_all = np.concatenate([np.broadcast_to(psd[name], (n, size)) for name, size in noises.items()], axis=-1)
+    return (G_dense * psd_all[:, None, :]) @ G_dense.transpose(0, 2, 1)
+
+
+def model_to_dense(model: ErrorModel, layout: LayoutLike, n_runs: int | None = None):
+    """``(F, Qc)`` dense ``(N, n, n)`` each, from a block-form :class:`~navbench.protocols.ErrorModel`."""
+    n = _runs_of(list(model.F.values()) + list(model.G.values()), n_runs)
+    return blocks_to_dense(model.F, layout, layout, n), noise_to_dense(model.G, model.psd, layout, n)
+
+
+def merge_models(models: Sequence[ErrorModel]) -> ErrorModel:
+    """One model from the propagator's and the aiding sources' rows. A noise name is one process: it may drive rows
+    of several models, but every model that names it must give the same PSD; an ``F`` or ``G`` key may appear once."""
+    F, G, psd = {}, {}, {}
+    for model in models:
+        for name, value in model.psd.items():
+            known = psd.setdefault(name, value)
+            if known is not value and not np.array_equal(known, value):
+                raise ValueError(f"noise {name!r} is given two different PSDs by the merged error models")
+        for target, part in ((F, model.F), (G, model.G)):
+            clash = target.keys() & part.keys()
+            if clash:
+                raise ValueError(f"error-model blocks {sorted(clash)} are given by more than one model")
+            target.update(part)
+    return ErrorModel(F=F, G=G, psd=psd)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Discretisation (dense references)
+# ----------------------------------------------------------------------------------------------------------------
+
+
+def van_loan(F: np.ndarray, Qc: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact ``(Φ, Qd)`` of ``δẋ = Fδx + w``, ``E[wwᵀ] = Qc δ(t−s)``, over ``dt`` (Van Loan 1978). Batched.
+
+    F, Qc (N, n, n) → Φ = e^{F dt} (N, n, n), Qd = ∫₀^dt e^{Fs} Qc e^{Fᵀs} ds (N, n, n), symmetrised.
+    """
+    F, Qc = np.broadcast_arrays(np.asarray(F, float), np.asarray(Qc, float))
+    n = F.shape[-1]
+    block = np.zeros(F.shape[:-2] + (2 * n, 2 * n))
+    block[..., :n, :n] = -F * dt
+    block[..., :n, n:] = Qc * dt
+    block[..., n:, n:] = np.swapaxes(F, -1, -2) * dt
+    expm = scipy.linalg.expm(block)
+    phi = np.swapaxes(expm[..., n:, n:], -1, -2)
+    qd = phi @ expm[..., :n, n:]
+    return phi, 0.5 * (qd + np.swapaxes(qd, -1, -2))
+
+
+def discretize_taylor(F: np.ndarray, Qc: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(Φ, Qd)`` by the third-order series the filter uses (module docstring), on dense ``(N, n, n)`` arrays."""
+    A = np.asarray(F, float) * dt
+    Qc = np.asarray(Qc, float)
+    A2 = A @ A
+    psi = A + A2 / 2 + A2 @ A / 6
+    phi = np.eye(A.shape[-1]) + psi
+    cross = (psi / 3 + A / 6) @ Qc * dt
+    qd = Qc * dt + cross + np.swapaxes(cross, -1, -2) + psi @ Qc @ np.swapaxes(psi, -1, -2) * (dt / 3)
+    return phi, 0.5 * (qd + np.swapaxes(qd, -1, -2))
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Dense predict / update, and the gain step they share with the filter
+# ----------------------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class UpdateStats:
+    """What one blocked update did, per run. Entries of runs it did not apply to are NaN.
+
+    innovation (N, m) ``z − H x̂`` · S (N, m, m) innovation covariance · nis (N,) ``νᵀ S⁻¹ ν`` ·
+    applied (N,) bool: valid, not diverged before, ``S`` positive definite and a finite, variance-keeping result.
+    """
+
+    innovation: np.ndarray
+    S: np.ndarray
+    nis: np.ndarray
+    applied: np.ndarray
+
+
+def predict_dense(x: np.ndarray, P: np.ndarray, Phi: np.ndarray, Qd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``x ← Φx``, ``P ← ΦPΦᵀ + Qd`` (symmetrised). x (N, n), P, Phi, Qd (N, n, n). Returns new arrays."""
+    x_new = (Phi @ x[..., None])[..., 0]
+    P_new = Phi @ P @ np.swapaxes(Phi, -1, -2)
+    return x_new, 0.5 * (P_new + np.swapaxes(P_new, -1, -2)) + Qd
+
+
+def update_correlated_dense(
+    x: np.ndarray,
+    P: np.ndarray,
+    z: np.ndarray,
+    H: np.ndarray,
+    R: np.ndarray,
+    M: np.ndarray | None = None,
+    valid: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, UpdateStats]:
+    """Correlated-noise Kalman update (Simon 2006 §7.1; filterpy ``update_correlated``), batched. Plain if M is None.
+
+    x (N, n), P (N, n, n), z (N, m), H (N, m, n), R (N, m, m), M (N, n, m) = E[w_{k-1} v_kᵀ], valid (N,) bool.
+    Returns new ``(x, P)`` (runs not applied keep their values) and the :class:`UpdateStats`.
+    """
+    C = P @ np.swapaxes(H, -1, -2)  # PHᵀ
+    S = H @ C + R  # HPHᵀ + R
+    if M is not None:
+        HM = H @ M
+        C = C + M
+        S = S + HM + np.swapaxes(HM, -1, -2)
+    S = 0.5 * (S + np.swapaxes(S, -1, -2))
+    nu = z - (H @ x[..., None])[..., 0]
+    x, P = np.array(x, float), np.array(P, float)
+    active = np.ones(x.shape[0], bool) if valid is None else np.asarray(valid, bool)
+    with np.errstate(invalid="ignore", over="ignore"):
+        nis, applied, _ = _apply_gain(x, P, C, S, nu, active, _Workspace())
+    return x, P, _stats(nu, S, nis, applied)
+
+
+def _stats(nu, S, nis, applied) -> UpdateStats:
+    return UpdateStats(
+        innovation=np.where(applied[:, None], nu, np.nan),
+        S=np.where(applied[:, None, None], S, np.nan),
+        nis=np.where(applied, nis, np.nan),
+        applied=applied,
+    )
+
+
+#: A variance counts as lost when it drops below −NEG_VAR_TOL times the size of the terms that formed it: rounding
+#: alone leaves it above about −n·eps ≈ −4e-15 of that, so the flag only fires on a real loss.
+NEG_VAR_TOL = 1e-9
+
+
+def _lost_variance(var_new: np.ndarray, var_old: np.ndarray) -> np.ndarray:
+    """Runs (N,) with a variance (N, n) that went negative beyond rounding."""
+    scale = np.abs(var_old) + np.abs(var_new - var_old)
+    return ~(var_new >= -NEG_VAR_TOL * scale).all(axis=1)  # written so that NaN counts as lost
+
+
+def _cholesky(S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Lower Cholesky factors of a batch ``(N, m, m)`` and which runs are positive definite (N,).
+
+    ``np.linalg.cholesky`` raises for the whole batch if one matrix is not PD; that is rare (a diverging run), so
+    only then are the runs factorised one by one to find the culprits (whose factor is returned as the identity).
+    NaN matrices do not raise; their factor is NaN, which the caller's finiteness screen catches.
+    """
+    try:
+        return np.linalg.cholesky(S), np.ones(S.shape[0], bool)
+    except np.linalg.LinAlgError:
+        L = np.broadcast_to(np.eye(S.shape[-1]), S.shape).copy()
+        ok = np.zeros(S.shape[0], bool)
+        for run in range(S.shape[0]):  # exceptional path only
+            try:
+                L[run] = np.linalg.cholesky(S[run])
+                ok[run] = True
+            except np.linalg.LinAlgError:
+                pass
+        return L, ok
+
+
+def _tril_inv(L: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(L⁻¹, L⁻ᵀ)`` of lower-triangular ``(N, m, m)`` factors, by forward substitution one row at a time.
+
+    numpy has no batched triangular solve (``np.linalg.solve``/``inv`` cost ~2 µs per 9x9 matrix, scipy's batched
+    ``solve_triangular`` loops over the batch in Python); the row loop works on a runs-last copy, so each of its
+    ``m − 1`` steps is one vectorised op over all runs.
+    """
+    m = L.shape[-1]
+    Lt = np.ascontiguousarray(L.transpose(1, 2, 0))  # (m, m, N)
+    diag = np.arange(m)
+    inv_diag = 1.0 / Lt[diag, diag]  # (m, N)
+    X = np.zeros_like(Lt)
+    X[diag, diag] = inv_diag
+    for i in range(1, m):
+        # Row i of L⁻¹: X[i, :i] = −(Σ_k L[i, k] X[k, :i]) / L[i, i]  (k < i; X is lower triangular).
+        row = np.einsum("kn,kjn->jn", Lt[i, :i], X[:i, :i], out=X[i, :i])
+        row *= -inv_diag[i]
+    return np.ascontiguousarray(X.transpose(2, 0, 1)), np.ascontiguousarray(X.transpose(2, 1, 0))
+
+
+def _apply_gain(x, P, C, S, nu, active, ws: _Workspace):
+    """Apply the update in place, once ``C = PHᵀ + M`` (N, n, m), ``S`` (N, m, m), ``ν`` (N, m) are known.
+
+    With ``S = LLᵀ`` and ``W = L⁻¹Cᵀ``: ``K = C S⁻¹ = Wᵀ L⁻¹``, so ``Kν = Wᵀ(L⁻¹ν)``, ``K(HP + Mᵀ) = K Cᵀ = WᵀW``
+    and ``νᵀS⁻¹ν = |L⁻¹ν|²``: S⁻¹ is never formed and the decrement ``WᵀW`` is PSD by construction (symmetric to
+    rounding; the next predict symmetrises P exactly). Runs that are inactive, whose S is not PD, or whose result
+    would be non-finite or lose a variance get a zero increment, so their ``x, P`` stay bit-identical.
+    Returns ``nis (N,)``, ``applied (N,)`` and ``failed (N,)`` (active runs not applied: to be flagged diverged).
+    """
+    n_runs, n, m = C.shape
+    if not active.all():
+        # Inactive runs may carry NaN (or be frozen): give them a harmless S and a zero gain.
+        S = np.where(active[:, None, None], S, np.eye(m))
+        C = np.where(active[:, None, None], C, 0.0)
+        nu = np.where(active[:, None], nu, 0.0)
+    L, pd = _cholesky(S)
+    if not pd.all():
+        C = np.where(pd[:, None, None], C, 0.0)
+        nu = np.where(pd[:, None], nu, 0.0)
+    L_inv, L_inv_t = _tril_inv(L)
+    Wt = np.matmul(C, L_inv_t, out=ws("Wt", (n_runs, n, m)))  # Wᵀ = C L⁻ᵀ
+    W = ws("W", (n_runs, m, n))
+    np.copyto(W, Wt.transpose(0, 2, 1))  # contiguous operands: OpenBLAS' small-matrix path is 2x faster than NT
+    X = np.matmul(Wt, W, out=ws("X", (n_runs, n, n)))  # K Cᵀ
+    w_nu = np.einsum("nij,nj->ni", L_inv, nu)
+    dx = np.einsum("nij,nj->ni", Wt, w_nu)  # K ν
+    nis = np.einsum("ni,ni->n", w_nu, w_nu)
+    # X_ii = Σ_k W_ki² holds every entry of W, so a non-finite W shows on X's diagonal: no pass over X needed.
+    var_old = P.diagonal(0, 1, 2)
+    ok = ~_lost_variance(var_old - X.diagonal(0, 1, 2), var_old) & np.isfinite(dx.sum(axis=1))
+    applied = active & pd & ok
+    if not ok.all():
+        X[~ok] = 0.0
+        dx[~ok] = 0.0
+    P -= X
+    x += dx
+    return nis, applied, active & ~applied
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Block-sparse plans (built once per distinct block structure, reused every step)
+# ----------------------------------------------------------------------------------------------------------------
+
+
+class _Subset:
+    """Sorted indices into a state vector; ``sel`` is a slice when they are contiguous (indexing is then a view).
+
+    ``segments`` lists the contiguous runs as ``(local slice, global slice)`` pairs, so scatter-adds into a subset
+    are a few in-place slice ops instead of a fancy-indexed gather + scatter.
+    """
+
+    __slots__ = ("idx", "sel", "size", "segments")
+
+    def __init__(self, idx):
+        self.idx = np.asarray(sorted(int(i) for i in idx), dtype=np.intp)
+        self.size = self.idx.size
+        breaks = np.flatnonzero(np.diff(self.idx) != 1) + 1
+        starts, stops = np.r_[0, breaks], np.r_[breaks, self.size]
+        self.segments = [
+            (slice(int(a), int(b)), slice(int(self.idx[a]), int(self.idx[b - 1]) + 1))
+            for a, b in zip(starts, stops)
+            if b > a
+        ]
+        if len(self.segments) <= 1:
+            self.sel = self.segments[0][1] if self.segments else slice(0, 0)
+        else:
+            self.sel = self.idx
+
+    def positions_in(self, other: _Subset) -> _Subset:
+        """Where this subset's indices sit inside ``other`` (which must contain them)."""
+        return _Subset(np.searchsorted(other.idx, self.idx))
+
+    def __and__(self, other: _Subset) -> _Subset:
+        return _Subset(np.intersect1d(self.idx, other.idx))
+
+
+def _block_range(layout_slices: dict[str, slice], names) -> _Subset:
+    return _Subset(sorted({i for name in names for i in range(layout_slices[name].start, layout_slices[name].stop)}))
+
+
+def _local(subset: _Subset, sl: slice) -> slice:
+    """The slice of the whole block ``sl`` inside ``subset`` (a union of whole blocks, so it is contiguous)."""
+    start = int(np.searchsorted(subset.idx, sl.start))
+    return slice(start, start + sl.stop - sl.start)
+
+
+class _Workspace:
+    """Scratch arrays reused from step to step: temporaries cost no allocation (and no page faults) in the loop."""
+
+    def __init__(self):
+        self._arrays: dict[tuple, np.ndarray] = {}
+
+    def __call__(self, name: str, shape: tuple[int, ...]) -> np.ndarray:
+        key = (name, shape)  # by shape too: the last chunk of runs may be shorter
+        arr = self._arrays.get(key)
+        if arr is None:
+            arr = self._arrays[key] = np.zeros(shape)
+        return arr
+
+
+def _rows(arr: np.ndarray, sub: _Subset) -> np.ndarray:
+    return arr[:, sub.sel]
+
+
+def _cols(arr: np.ndarray, sub: _Subset) -> np.ndarray:
+    return arr[:, :, sub.sel]
+
+
+class _PredictPlan:
+    """Index bookkeeping and scratch space of one block structure of (F, G): the columns ``c`` that F reads."""
+
+    def __init__(self, layout: ErrorLayout, model: ErrorModel):
+        self.slices, self.n = _block_slices(layout)
+        self.c = _block_range(self.slices, [col for _, col in model.F])
+        self.f_slots = [(key, self.slices[key[0]], _local(self.c, self.slices[key[1]])) for key in model.F]
+        self.noise_slices, start = {}, 0
+        for name, value in model.psd.items():
+            self.noise_slices[name] = slice(start, start + np.shape(value)[-1])
+            start += np.shape(value)[-1]
+        self.n_noise = start
+        self.g_slots = [(key, self.slices[key[0]], self.noise_slices[key[1]]) for key in model.G]
+        self.ws = _Workspace()
+
+    def assemble(self, model: ErrorModel, n_runs: int, dt: float):
+        """``A = F dt`` on the columns c ``(N, n, nc)``, ``Gh = G sqrt(psd dt/3)`` ``(N, n, n_noise)`` and ``Ghᵀ``.
+
+        The buffers are zeroed once; every step rewrites the same block slots, so the rest stays zero.
+        """
+        A = self.ws("A", (n_runs, self.n, self.c.size))
+        for key, rows, cols in self.f_slots:
+            np.multiply(model.F[key], dt, out=A[:, rows, cols])
+        Gh = self.ws("Gh", (n_runs, self.n, self.n_noise))
+        Gh_t = self.ws("Gh_t", (n_runs, self.n_noise, self.n))  # written too: NN products are 2x faster than NT
+        amp = {name: np.sqrt(np.multiply(value, dt / 3)) for name, value in model.psd.items()}
+        for (row, noise), rows, cols in self.g_slots:
+            a = amp[noise]
+            blk = np.multiply(model.G[row, noise], a[:, None, :] if a.ndim == 2 else a, out=Gh[:, rows, cols])
+            np.copyto(Gh_t[:, cols, rows], blk.transpose(0, 2, 1))
+        return A, Gh, Gh_t
+
+    def run(self, x: np.ndarray, P: np.ndarray, model: ErrorModel, dt: float):
+        """``D`` (N, n, n) with ``ΦPΦᵀ + Qd = D + Dᵀ``, and ``Φx − x`` (N, n) (None when x is zero).
+
+        The series of the module docstring without forming Φ: every product contracts over the columns c that F
+        reads (15 of 18 for the INS + ``omega`` layout) and writes a whole contiguous array, so the sums between
+        products are single fast passes (numpy ufuncs on small strided views cost ~10x more per element).
+        With ``A = F dt`` (N, n, nc), ``Ψ = Φ − I = A + ½A(A + ⅓A²)`` and ``Qt = Qc dt/3``::
+
+            ΦPΦᵀ + Qd = P + 3Qt + Sym(Ψ P̃[c, :] + ½ A Qt[c, :]) + Ψ P̃_cc Ψᵀ,   P̃ = P + Qt,
+
+        i.e. ``D = ½P̃ + Qt + Ψ P̃[c, :] + ½ A Qt[c, :] + ½ Ψ P̃_cc Ψᵀ``; ``D + Dᵀ`` is exactly symmetric.
+        ``D`` is a scratch array, overwritten by the next call.
+        """
+        n_runs, n = x.shape
+        ws, c = self.ws, self.c.sel
+        A, Gh, Gh_t = self.assemble(model, n_runs, dt)
+        nc = A.shape[2]
+
+        T = np.matmul(A, A[:, c], out=ws("T", (n_runs, n, nc)))  # A²
+        T *= 1.0 / 3.0
+        T += A
+        psi = np.matmul(A, T[:, c], out=ws("psi", (n_runs, n, nc)))  # A² + A³/3
+        psi *= 0.5
+        psi += A
+        psi_t = ws("psi_t", (n_runs, nc, n))
+        np.multiply(psi.transpose(0, 2, 1), 0.5, out=psi_t)  # ½Ψᵀ, contiguous: OpenBLAS' NN path is 2x the NT one
+
+        Qt = np.matmul(Gh, Gh_t, out=ws("Qt", (n_runs, n, n)))  # Qc dt/3
+        Pt = np.add(P, Qt, out=ws("Pt", (n_runs, n, n)))  # P̃
+        U = np.matmul(psi, Pt[:, c], out=ws("U", (n_runs, n, n)))  # Ψ P̃[c, :]
+        V = np.matmul(U[:, :, c], psi_t, out=ws("V", (n_runs, n, n)))  # ½ Ψ P̃_cc Ψᵀ
+        W = np.matmul(A, Qt[:, c], out=ws("W", (n_runs, n, n)))  # A Qt[c, :]
+
+        D = np.multiply(Pt, 0.5, out=ws("D", (n_runs, n, n)))
+        D += Qt
+        D += U
+        D += V
+        W *= 0.5
+        D += W
+
+        if not x.any():  # x is zero after every reset: no product needed
+            return D, None
+        return D, np.einsum("nij,nj->ni", psi, x[:, c])
+
+
+class _UpdatePlan:
+    """Index bookkeeping and scratch space of one aiding structure: Jacobian columns h, cross-covariance rows g."""
+
+    def __init__(self, layout: ErrorLayout, H_keys, M_keys):
+        sl, _ = _block_slices(layout)
+        self.h = _block_range(sl, H_keys)
+        self.g = _block_range(sl, M_keys)
+        self.h_slots = [(key, _local(self.h, sl[key])) for key in H_keys]
+        self.g_slots = [(key, _local(self.g, sl[key])) for key in M_keys]
+        hg = self.h & self.g
+        self.hg_in_h, self.hg_in_g = hg.positions_in(self.h), hg.positions_in(self.g)
+        self.ws = _Workspace()
+
+    def innovation_terms(self, x: np.ndarray, P: np.ndarray, result: AidingResult):
+        """``C = PHᵀ + M`` (N, n, m), ``S = HPHᵀ + HM + MᵀHᵀ + R`` (N, m, m, symmetrised), ``ν = z − Hx`` (N, m).
+
+        ``C`` is a scratch array (overwritten by the next call); ``S`` and ``ν`` are new.
+        """
+        z = np.asarray(result.z, float)
+        n_runs, m = z.shape
+        ws, h, g = self.ws, self.h, self.g
+        Hs = ws("H", (n_runs, m, h.size))  # zeroed once; the same slots are rewritten every step
+        Hs_t = ws("H_t", (n_runs, h.size, m))  # written too: NN products are 2x faster than NT
+        for name, cols in self.h_slots:
+            blk = result.H[name]
+            Hs[:, :, cols] = blk
+            np.copyto(Hs_t[:, cols, :], blk.transpose(0, 2, 1))
+        C = np.matmul(_cols(P, h), Hs_t, out=ws("C", (n_runs, P.shape[1], m)))  # PHᵀ
+        S = np.matmul(Hs, _rows(C, h))  # HPHᵀ, before M joins C
+        if self.g_slots:
+            Ms = ws("M", (n_runs, g.size, m))
+            for name, rows in self.g_slots:
+                Ms[:, rows, :] = result.cross_cov[name]
+            for loc, glob in g.segments:
+                C[:, glob, :] += Ms[:, loc, :]
+            HM = np.matmul(_cols(Hs, self.hg_in_h), _rows(Ms, self.hg_in_g), out=ws("HM", (n_runs, m, m)))
+            S += HM
+            S += HM.transpose(0, 2, 1)
+        S += result.R
+        S = np.add(S, S.transpose(0, 2, 1))
+        S *= 0.5
+        nu = z - np.einsum("nmk,nk->nm", Hs, x[:, h.sel]) if x.any() else z.copy()
+        return C, S, nu
+
+
+def _model_runs(model: ErrorModel, runs: slice, n_runs: int) -> ErrorModel:
+    """The chunk ``runs`` of a model: F, G blocks are batched when 3-D, PSDs when 2-D (views, no copies)."""
+    if runs == slice(0, n_runs):
+        return model
+
+    def part(blocks, batched_ndim):
+        return {k: (v[runs] if np.ndim(v) == batched_ndim else v) for k, v in blocks.items()}
+
+    return ErrorModel(part(model.F, 3), part(model.G, 3), part(model.psd, 2))
+
+
+def _result_runs(result: AidingResult, runs: slice, n_runs: int) -> AidingResult:
+    """The chunk ``runs`` of an aiding result (every field is batched)."""
+    if runs == slice(0, n_runs):
+        return result
+    return AidingResult(
+        z=result.z[runs],
+        H={k: v[runs] for k, v in result.H.items()},
+        R=np.broadcast_to(result.R, (n_runs,) + np.shape(result.R)[-2:])[runs],
+        valid=np.asarray(result.valid)[runs],
+        cross_cov={k: v[runs] for k, v in result.cross_cov.items()},
+    )
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# The filter
+# ----------------------------------------------------------------------------------------------------------------
+
+
+class ErrorStateEKF:
+    """Error-state EKF of ``N`` runs over an :class:`ErrorLayout`, direct feedback (estimate reset after each step).
+
+    P0: ``(N, n, n)`` or ``(n, n)``, or blocks ``{block: (N, size, size)}`` / ``{(row, col): ...}`` (missing = 0).
+    x (N, n) error estimate (zero after :meth:`reset`) · P (N, n, n) · diverged (N,) bool (frozen runs).
+    ``x`` and ``P`` are updated in place (no allocation per step): copy what you want to keep.
+    pd_check_every: predicts between Cholesky tests of P (0: never; the sign and finiteness tests run every step).
+    chunk_runs: runs stepped together (0: all); ~128 keeps one chunk's ~30 kB/run of scratch arrays in L2.
+    """
+
+    def __init__(
+        self, layout: ErrorLayout, P0, n_runs: int | None = None, *, pd_check_every: int = 50, chunk_runs: int = 128
+    ):
+        self.layout = layout
+        if isinstance(P0, Mapping):
+            blocks = {(k, k) if isinstance(k, str) else k: v for k, v in P0.items()}
+            P0 = blocks_to_dense(blocks, layout, layout, n_runs)
+        P0 = np.asarray(P0, dtype=float)
+        n_runs = n_runs or (P0.shape[0] if P0.ndim == 3 else 1)
+        P = np.broadcast_to(P0, (n_runs, layout.size, layout.size))
+        self.P = 0.5 * (P + P.transpose(0, 2, 1))
+        self.x = np.zeros((n_runs, layout.size))
+        self.diverged = np.zeros(n_runs, bool)
+        self.pd_check_every = pd_check_every
+        self.chunk_runs = chunk_runs
+        self._chunk_key: tuple[int, int] | None = None
+        self._chunk_slices: list[slice] = []
+        self._n_predicts = 0
+        self._predict_plans: dict = {}
+        self._update_plans: dict = {}
+        self._slices, _ = _block_slices(layout)
+        with np.errstate(invalid="ignore", over="ignore"):
+            var = np.diagonal(self.P, axis1=1, axis2=2)
+            self.diverged |= ~np.isfinite(self.P.reshape(n_runs, -1).sum(axis=1)) | (var < 0).any(axis=1)
+        self._check_pd()
+
+    @property
+    def n_runs(self) -> int:
+        return self.x.shape[0]
+
+    # -- predict ----------------------------------------------------------------------------------------------
+    def predict(self, model: ErrorModel | Sequence[ErrorModel], dt: float) -> None:
+        """Propagate ``x, P`` over ``dt`` s with the continuous model(s); several are merged by :func:`merge_models`."""
+        if not isinstance(model, ErrorModel):
+            model = merge_models(model)
+        key = (tuple(model.F), tuple(model.G), tuple(model.psd))
+        plan = self._predict_plans.get(key)
+        if plan is None:
+            plan = self._predict_plans[key] = _PredictPlan(self.layout, model)
+        for runs in self._chunks():
+            self._predict_chunk(plan, _model_runs(model, runs, self.n_runs), dt, runs)
+        self._n_predicts += 1
+        if self.pd_check_every and self._n_predicts % self.pd_check_every == 0:
+            self._check_pd()
+
+    def _predict_chunk(self, plan: _PredictPlan, model: ErrorModel, dt: float, runs: slice) -> None:
+        x, P, diverged = self.x[runs], self.P[runs], self.diverged[runs]  # views
+        with np.errstate(invalid="ignore", over="ignore"):  # frozen or diverging runs are screened here
+            D, dx = plan.run(x, P, model, dt)
+            ok = np.isfinite(D.reshape(D.shape[0], -1).sum(axis=1))
+            ok &= ~_lost_variance(2.0 * D.diagonal(0, 1, 2), P.diagonal(0, 1, 2))
+            if dx is not None:
+                ok &= np.isfinite(dx.sum(axis=1))
+        bad = ~ok & ~diverged
+        frozen = bad | diverged
+        keep = (x[frozen], P[frozen]) if frozen.any() else None  # fancy indexing: copies
+        np.add(D, D.transpose(0, 2, 1), out=P)
+        if dx is not None:
+            x += dx
+        if keep is not None:
+            x[frozen], P[frozen] = keep
+        diverged |= bad
+
+    # -- update -----------------------------------------------------------------------------------------------
+    def update(self, result: AidingResult) -> UpdateStats:
+        """One source's blocked update (correlated when ``result.cross_cov`` is non-empty). Runs with
+        ``valid == False`` or already diverged are untouched; a run whose update fails (S not PD, non-finite
+        result, lost variance) is flagged diverged and left as it was.
+
+        ``cross_cov`` is ``M = E[w vᵀ]`` with ``w`` the discrete process noise that the last :meth:`predict` added
+        (state units, the noise behind its Qd) and ``v`` this residual's noise.
+        """
+        key = (tuple(result.H), tuple(result.cross_cov))
+        plan = self._update_plans.get(key)
+        if plan is None:
+            plan = self._update_plans[key] = _UpdatePlan(self.layout, *key)
+        parts = [self._update_chunk(plan, _result_runs(result, runs, self.n_runs), runs) for runs in self._chunks()]
+        if len(parts) == 1:
+            return parts[0]
+        return UpdateStats(*(np.concatenate([getattr(p, f) for p in parts]) for f in UpdateStats.__dataclass_fields__))
+
+    def _update_chunk(self, plan: _UpdatePlan, result: AidingResult, runs: slice) -> UpdateStats:
+        x, P, diverged = self.x[runs], self.P[runs], self.diverged[runs]  # views
+        active = np.asarray(result.valid, bool) & ~diverged
+        with np.errstate(invalid="ignore", over="ignore"):
+            C, S, nu = plan.innovation_terms(x, P, result)
+            if active.any():
+                nis, applied, failed = _apply_gain(x, P, C, S, nu, active, plan.ws)
+                diverged |= failed
+            else:
+                nis, applied = np.full(x.shape[0], np.nan), active
+        return _stats(nu, S, nis, applied)
+
+    def _chunks(self) -> list[slice]:
+        """Runs are stepped in chunks of about ``chunk_runs`` so that one chunk's scratch arrays stay in cache."""
+        key = (self.n_runs, self.chunk_runs)
+        if self._chunk_key != key:
+            n_chunks = max(1, -(-self.n_runs // self.chunk_runs)) if self.chunk_runs else 1
+            bounds = np.linspace(0, self.n_runs, n_chunks + 1).round().astype(int)
+            self._chunk_slices = [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
+            self._chunk_key = key
+        return self._chunk_slices
+
+    # -- reset ------------------------------------------------------------------------------------------------
+    def reset(self) -> dict[str, np.ndarray]:
+        """The error estimate per block ``{block: (N, size)}`` for the INS correction, and ``x ← 0``.
+
+        Diverged runs get a zero correction and keep their frozen ``x``.
+        """
+        if self.diverged.any():
+            dx = np.where(self.diverged[:, None], 0.0, self.x)
+            self.x[~self.diverged] = 0.0
+        else:
+            dx = self.x.copy()
+            self.x.fill(0.0)
+        return {name: dx[:, sl] for name, sl in self._slices.items()}
+
+    def block(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """``(x[:, block], P[:, block, block])`` views of one block."""
+        sl = self._slices[name]
+        return self.x[:, sl], self.P[:, sl, sl]
+
+    # -- divergence ---------------------------------------------------------------------------------------------
+    def _check_pd(self) -> None:
+        """Flag runs whose P is not positive semi-definite: Cholesky of the correlation matrix + PD_JITTER·I, so the
+        test is scale-free (variances span 1e-10 rad²/s² to 1e2 m²) and zero-variance states pass."""
+        active = ~self.diverged
+        if not active.any():
+            return
+        P = self.P[active] if not active.all() else self.P
+        n_runs, n = P.shape[:2]
+        var = P.diagonal(0, 1, 2)
+        scale = 1.0 / np.sqrt(np.where(var > 0, var, 1.0))
+        corr = P * (scale[:, :, None] * scale[:, None, :])
+        corr.reshape(n_runs, -1)[:, :: n + 1] += PD_JITTER
+        _, pd = _cholesky(corr)
+        if not pd.all():
+            self.diverged[np.flatnonzero(active)[~pd]] = True

@@ -1,0 +1,490 @@
+"""The batched error-state EKF against independent oracles: filterpy (one filter at a time), Van Loan via scipy's
+``expm`` and filterpy's ``van_loan_discretization``, and its own dense reference for the block-sparse path."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from filterpy.common import van_loan_discretization
+from filterpy.kalman import KalmanFilter
+from scipy.spatial.transform import Rotation
+
+from navbench.ekf import (
+    ErrorStateEKF,
+    blocks_to_dense,
+    cross_cov_to_dense,
+    discretize_taylor,
+    jacobian_to_dense,
+    merge_models,
+    model_to_dense,
+    predict_dense,
+    update_correlated_dense,
+    van_loan,
+)
+from navbench.protocols import AidingResult, ErrorLayout, ErrorModel
+from navbench.so3 import skew
+
+LAYOUT18 = ErrorLayout().extended((("omega", 3),))
+DT = 0.02  # s, the paper's filter interval (50 Hz)
+
+
+def assert_rel(actual, desired, rel, err_msg=""):
+    """|actual − desired| ≤ rel · max|desired| per run (norm-wise relative: entries near zero are not singled out)."""
+    actual, desired = np.asarray(actual), np.asarray(desired)
+    scale = np.abs(desired).reshape(desired.shape[0], -1).max(axis=1)
+    err = np.abs(actual - desired).reshape(desired.shape[0], -1).max(axis=1)
+    assert np.all(err <= rel * scale), f"{err_msg} worst relative error {np.max(err / scale):.3g} > {rel:g}"
+
+
+def random_spd(rng, n_runs, n, cond=1e3):
+    """SPD matrices with eigenvalues log-spread over ``cond`` (so the tests see realistic conditioning)."""
+    q, _ = np.linalg.qr(rng.normal(size=(n_runs, n, n)))
+    eig = np.exp(rng.uniform(0, np.log(cond), size=(n_runs, n)))
+    return (q * eig[:, None, :]) @ q.transpose(0, 2, 1)
+
+
+def ins_model(n_runs, seed=0, omega=True):
+    """The paper's INS error model (eq. 3) about random attitudes, plus dense ``omega`` rows (embedded VD)."""
+    rng = np.random.default_rng(seed)
+    mat_eb = Rotation.random(n_runs, random_state=seed).as_matrix()
+    f_e = np.einsum("nij,nj->ni", mat_eb, np.array([0.2, -0.1, -9.8]) + rng.normal(0, 0.5, (n_runs, 3)))  # |f| ≈ 10
+    eye = np.eye(3)
+    F = {
+        ("pos", "vel"): eye,
+        ("vel", "att"): -skew(f_e),
+        ("vel", "bias_acc"): -mat_eb,
+        ("att", "bias_gyro"): -mat_eb,
+    }
+    G = {("vel", "acc"): mat_eb, ("att", "gyro"): mat_eb, ("bias_acc", "acc_rw"): -eye, ("bias_gyro", "gyro_rw"): -eye}
+    psd = {"acc": np.full(3, 1e-3**2), "gyro": np.full((n_runs, 3), 1e-4**2), "acc_rw": np.full(3, 1e-8),
+           "gyro_rw": np.full(3, 1e-10)}
+    if omega:
+        # Angular-rate dynamics of a damped vehicle: |∂ω̇/∂ω| ~ 2 /s, couplings to v, λ, b_ω of order 0.3-1.
+        F[("omega", "vel")] = rng.normal(0, 0.3, (n_runs, 3, 3))
+        F[("omega", "att")] = rng.normal(0, 0.3, (n_runs, 3, 3))
+        F[("omega", "bias_gyro")] = rng.normal(0, 1.0, (n_runs, 3, 3))
+        F[("omega", "omega")] = rng.normal(0, 0.3, (n_runs, 3, 3)) - 2 * eye
+        G[("omega", "vd")] = eye
+        G[("omega", "gyro")] = rng.normal(0, 1.0, (n_runs, 3, 3))  # a noise that drives two row blocks
+        psd["vd"] = np.full(3, 1e-4)
+    return ErrorModel(F, G, psd)
+
+
+def ins_P0(n_runs, seed=1):
+    std = np.array([5, 5, 5, 0.5, 0.5, 0.5, 0.02, 0.02, 0.02, 0.1, 0.1, 0.1, 0.08, 0.08, 0.08, 0.05, 0.05, 0.05])
+    rng = np.random.default_rng(seed)
+    corr = random_spd(rng, n_runs, 18, cond=30)
+    d = 1 / np.sqrt(np.diagonal(corr, axis1=1, axis2=2))
+    return corr * (d[:, :, None] * d[:, None, :]) * np.outer(std, std)
+
+
+def aiding_result(n_runs, m, seed=2, blocks=("vel", "att", "bias_acc", "bias_gyro", "omega"), cross=("vel", "att"),
+                  cross_scale=1e-3, valid=None):
+    """A random residual of ``m`` rows with a consistent noise model: v = B w + v0, so M = Q_w Bᵀ, R = B Q_w Bᵀ + R0."""
+    rng = np.random.default_rng(seed)
+    H = {name: rng.normal(0, 1, (n_runs, m, 3)) for name in blocks}
+    B = rng.normal(0, 1, (n_runs, m, 3 * len(cross)))
+    q_w = cross_scale**2
+    M = {name: q_w * B[:, :, 3 * i : 3 * i + 3].transpose(0, 2, 1) for i, name in enumerate(cross)}
+    R = random_spd(rng, n_runs, m, cond=100) * 0.1 + q_w * B @ B.transpose(0, 2, 1)
+    z = rng.normal(0, 1, (n_runs, m))
+    valid = np.ones(n_runs, bool) if valid is None else valid
+    return AidingResult(z=z, H=H, R=R, valid=valid, cross_cov=M)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Dense predict / update against filterpy, one filter at a time
+# ---------------------------------------------------------------------------------------------------------------
+
+
+def test_predict_dense_matches_filterpy():
+    rng = np.random.default_rng(10)
+    n_runs, n = 7, 11
+    x, P = rng.normal(size=(n_runs, n)), random_spd(rng, n_runs, n)
+    Phi = np.eye(n) + 0.1 * rng.normal(size=(n_runs, n, n))
+    Qd = random_spd(rng, n_runs, n) * 1e-3
+    x_new, P_new = predict_dense(x, P, Phi, Qd)
+    for run in range(n_runs):
+        kf = KalmanFilter(dim_x=n, dim_z=1)
+        kf.x, kf.P = x[run][:, None].copy(), P[run].copy()
+        kf.predict(F=Phi[run], Q=Qd[run])
+        # 1e-10 relative: a few hundred ulps of a triple product of well-scaled 11x11 matrices.
+        assert_rel(x_new[run : run + 1], kf.x[:, 0][None], 1e-10)
+        assert_rel(P_new[run : run + 1], kf.P[None], 1e-10)
+
+
+@pytest.mark.parametrize("correlated", [True, False])
+def test_update_dense_matches_filterpy(correlated):
+    rng = np.random.default_rng(11)
+    n_runs, n, m = 8, 12, 5
+    x, P = rng.normal(size=(n_runs, n)), random_spd(rng, n_runs, n)
+    H = rng.normal(size=(n_runs, m, n))
+    R = random_spd(rng, n_runs, m, cond=10)
+    M = 0.05 * rng.normal(size=(n_runs, n, m)) if correlated else None  # small enough that S stays SPD
+    z = rng.normal(size=(n_runs, m))
+    x_new, P_new, stats = update_correlated_dense(x, P, z, H, R, M)
+    assert stats.applied.all()
+    for run in range(n_runs):
+        kf = KalmanFilter(dim_x=n, dim_z=m)
+        kf.x, kf.P = x[run][:, None].copy(), P[run].copy()
+        if correlated:
+            kf.M = M[run]
+            kf.update_correlated(z[run][:, None], R=R[run], H=H[run])
+        else:
+            kf.update(z[run][:, None], R=R[run], H=H[run])
+        # 1e-10 relative: S has condition ≤ ~1e4 here, so a few hundred ulps after the solve.
+        assert_rel(x_new[run : run + 1], kf.x[:, 0][None], 1e-10)
+        assert_rel(P_new[run : run + 1], kf.P[None], 1e-10)
+        assert_rel(stats.S[run : run + 1], kf.S[None], 1e-10)
+        assert_rel(stats.innovation[run : run + 1], kf.y[:, 0][None], 1e-10)
+        nis = kf.y[:, 0] @ np.linalg.solve(kf.S, kf.y[:, 0])
+        assert abs(stats.nis[run] - nis) <= 1e-10 * nis
+
+
+def test_block_update_matches_filterpy_correlated():
+    """The filter's block-form update (H, M as blocks; m = 9 rows) equals filterpy's dense update_correlated."""
+    n_runs, m = 6, 9
+    result = aiding_result(n_runs, m)
+    ekf = ErrorStateEKF(LAYOUT18, ins_P0(n_runs))
+    ekf.x[:] = np.random.default_rng(3).normal(0, 0.01, ekf.x.shape)  # as after a previous source's update
+    x0, P0 = ekf.x.copy(), ekf.P.copy()
+    stats = ekf.update(result)
+    H = jacobian_to_dense(result.H, LAYOUT18, m, n_runs)
+    M = cross_cov_to_dense(result.cross_cov, LAYOUT18, m, n_runs)
+    for run in range(n_runs):
+        kf = KalmanFilter(dim_x=18, dim_z=m)
+        kf.x, kf.P, kf.M = x0[run][:, None].copy(), P0[run].copy(), M[run]
+        kf.update_correlated(result.z[run][:, None], R=result.R[run], H=H[run])
+        # 1e-10 relative; P spans 25 m² to 1e-4 rad², the norm-wise criterion is set by the largest entries.
+        assert_rel(ekf.x[run : run + 1], kf.x[:, 0][None], 1e-10)
+        assert_rel(ekf.P[run : run + 1], kf.P[None], 1e-10)
+        assert_rel(stats.S[run : run + 1], kf.S[None], 1e-10)
+    # Symmetric to rounding after an update (the next predict symmetrises exactly).
+    assert np.abs(ekf.P - ekf.P.transpose(0, 2, 1)).max() <= 1e-15 * np.abs(ekf.P).max()
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Discretisation
+# ---------------------------------------------------------------------------------------------------------------
+
+
+def _filterpy_van_loan(F, Qc, dt):
+    """filterpy's Van Loan, one run at a time. It takes G with the noise scaling inside (unit white noise): G Gᵀ =
+    Qc; Qc is only PSD, so G comes from its eigen-decomposition rather than a Cholesky factor."""
+    out = []
+    for F_run, Qc_run in zip(F, Qc):
+        eig, vec = np.linalg.eigh(Qc_run)
+        out.append(van_loan_discretization(F_run, vec * np.sqrt(np.clip(eig, 0, None)), dt))
+    return np.stack([phi for phi, _ in out]), np.stack([qd for _, qd in out])
+
+
+def test_van_loan_matches_filterpy():
+    n_runs = 4
+    F, Qc = model_to_dense(ins_model(n_runs), LAYOUT18, n_runs)
+    phi, qd = van_loan(F, Qc, DT)
+    phi_fp, qd_fp = _filterpy_van_loan(F, Qc, DT)
+    # ~1e-12: both call scipy's expm on the same 36x36 block matrix (up to a sign convention); the Qd entries span
+    # 1e-17..1e-6, hence the norm-wise relative criterion.
+    assert_rel(phi, phi_fp, 1e-12)
+    assert_rel(qd, qd_fp, 1e-12)
+
+
+def test_taylor_discretisation_accuracy_and_order():
+    """The fast series is within its stated bounds of filterpy's Van Loan at dt = 0.02 s, and its error falls as
+    dt⁴."""
+    n_runs = 16
+    F, Qc = model_to_dense(ins_model(n_runs), LAYOUT18, n_runs)
+    errors = {}
+    for dt in (DT, DT / 2):
+        phi_ex, qd_ex = _filterpy_van_loan(F, Qc, dt)
+        phi, qd = discretize_taylor(F, Qc, dt)
+        a = np.linalg.norm(F * dt, ord=2, axis=(1, 2))
+        err_phi = np.linalg.norm(phi - phi_ex, ord=2, axis=(1, 2))
+        err_qd = np.linalg.norm(qd - qd_ex, ord=2, axis=(1, 2))
+        q = np.linalg.norm(Qc, ord=2, axis=(1, 2))
+        # The module docstring's bounds (spectral norm is sub-multiplicative).
+        assert np.all(err_phi <= a**4 * np.exp(a) / 24)
+        assert np.all(err_qd <= q * dt * a**3 * np.exp(2 * a))
+        errors[dt] = err_phi, err_qd
+        if dt == DT:
+            # Realistic F at 50 Hz (‖F dt‖ ≈ 0.2): Φ within 1e-5, Qd within 1e-4 of its own size.
+            assert np.all(err_phi < 1e-5)
+            assert np.all(err_qd < 1e-4 * np.linalg.norm(qd_ex, ord=2, axis=(1, 2)))
+    # Order: the local error of a series exact through dt³ shrinks 2⁴ = 16x when dt halves (a missing A³ term or a
+    # wrong dt³ noise term would give 8x). Allow 12..20 for the higher-order terms at these step sizes.
+    for coarse, fine in zip(errors[DT], errors[DT / 2]):
+        ratio = coarse / fine
+        assert np.all((ratio > 12) & (ratio < 20)), ratio
+
+
+def test_discretisation_of_nilpotent_ins_block_is_exact_in_phi():
+    """Without ``omega`` the strapdown F is nilpotent (A⁴ = 0): the third-order Φ is exact."""
+    n_runs = 5
+    layout = ErrorLayout()
+    F, Qc = model_to_dense(ins_model(n_runs, omega=False), layout, n_runs)
+    phi_ex, _ = van_loan(F, Qc, DT)
+    phi, _ = discretize_taylor(F, Qc, DT)
+    assert_rel(phi, phi_ex, 1e-13)  # only rounding (expm's Padé is exact to ~1e-15 here)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# The block-sparse filter against its dense reference
+# ---------------------------------------------------------------------------------------------------------------
+
+
+def _dense_predict_reference(ekf, model, dt):
+    F, Qc = model_to_dense(model, ekf.layout, ekf.n_runs)
+    return predict_dense(ekf.x, ekf.P, *discretize_taylor(F, Qc, dt))
+
+
+def test_block_predict_equals_dense_predict_ins():
+    n_runs = 9
+    model = ins_model(n_runs)
+    ekf = ErrorStateEKF(LAYOUT18, ins_P0(n_runs))
+    ekf.x[:] = np.random.default_rng(4).normal(0, 0.1, ekf.x.shape)
+    x_ref, P_ref = _dense_predict_reference(ekf, model, DT)
+    ekf.predict(model, DT)
+    assert_rel(ekf.x, x_ref, 1e-12)  # 1e-12: the same series, summed in another order
+    assert_rel(ekf.P, P_ref, 1e-12)
+    assert np.array_equal(ekf.P, ekf.P.transpose(0, 2, 1))  # exactly symmetric by construction
+
+
+def test_block_predict_equals_dense_predict_mixed_block_sizes():
+    """Blocks of sizes 1, 2, 4, 3, with F columns and G rows that are not contiguous, split noises, unbatched and
+    batched blocks, and a model given as two parts (propagator rows + an aiding source's extra rows)."""
+    layout = ErrorLayout((("a", 2), ("b", 1), ("c", 4), ("d", 3), ("e", 2)))
+    rng = np.random.default_rng(5)
+    n_runs = 6
+    base = ErrorModel(
+        F={("a", "b"): rng.normal(size=(2, 1)), ("b", "d"): rng.normal(size=(n_runs, 1, 3)),
+           ("d", "a"): rng.normal(size=(n_runs, 3, 2)), ("a", "a"): rng.normal(size=(n_runs, 2, 2))},
+        G={("b", "w1"): rng.normal(size=(1, 2)), ("d", "w2"): rng.normal(size=(n_runs, 3, 3))},
+        psd={"w1": np.array([0.3, 0.1]), "w2": rng.uniform(0.1, 1, (n_runs, 3))},
+    )
+    extra = ErrorModel(
+        F={("e", "e"): rng.normal(size=(n_runs, 2, 2)), ("e", "a"): rng.normal(size=(n_runs, 2, 2))},
+        G={("e", "w1"): rng.normal(size=(n_runs, 2, 2))},
+        psd={"w1": base.psd["w1"]},
+    )
+    P0 = random_spd(rng, n_runs, layout.size)
+    ekf = ErrorStateEKF(layout, P0)
+    ekf.x[:] = rng.normal(size=ekf.x.shape)
+    x_ref, P_ref = _dense_predict_reference(ekf, merge_models([base, extra]), 0.1)
+    ekf.predict([base, extra], 0.1)
+    assert_rel(ekf.x, x_ref, 1e-12)
+    assert_rel(ekf.P, P_ref, 1e-12)
+    assert not ekf.diverged.any()
+
+
+def test_random_walk_only_and_noise_free_models():
+    """Closed forms: with F = 0, P grows by exactly Qc dt; with no noise, P ← ΦPΦᵀ."""
+    layout = ErrorLayout((("a", 2), ("b", 3)))
+    rng = np.random.default_rng(6)
+    P0 = random_spd(rng, 3, 5)
+    walk = ErrorModel(F={}, G={("b", "w"): np.eye(3)}, psd={"w": np.array([1.0, 2.0, 3.0])})
+    ekf = ErrorStateEKF(layout, P0)
+    ekf.predict(walk, 0.5)
+    expected = P0.copy()
+    expected[:, 2:, 2:] += np.diag([0.5, 1.0, 1.5])
+    assert_rel(ekf.P, expected, 1e-15)  # one rounding per entry
+    still = ErrorModel(F={("a", "b"): rng.normal(size=(2, 3))}, G={}, psd={})
+    ekf = ErrorStateEKF(layout, P0)
+    ekf.predict(still, 0.5)
+    phi = np.eye(5)
+    phi[:2, 2:] = still.F["a", "b"] * 0.5  # A² = 0 here, so the series is exact
+    assert_rel(ekf.P, phi @ P0 @ phi.T, 1e-14)
+
+
+def test_merge_models_rejects_conflicts():
+    a = ErrorModel(F={("pos", "vel"): np.eye(3)}, G={}, psd={"w": np.ones(3)})
+    with pytest.raises(ValueError, match="more than one model"):
+        merge_models([a, a])
+    b = ErrorModel(F={}, G={}, psd={"w": 2 * np.ones(3)})
+    with pytest.raises(ValueError, match="two different PSDs"):
+        merge_models([a, b])
+
+
+def test_blocks_to_dense_places_blocks():
+    layout = ErrorLayout((("a", 2), ("b", 3)))
+    blk = np.arange(6.0).reshape(2, 3)
+    dense = blocks_to_dense({("a", "b"): blk}, layout, layout, n_runs=2)
+    assert dense.shape == (2, 5, 5)
+    assert np.array_equal(dense[:, :2, 2:], np.broadcast_to(blk, (2, 2, 3)))
+    assert np.count_nonzero(dense) == 2 * 5  # blk has one zero entry
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Batch behaviour: independence, validity, divergence
+# ---------------------------------------------------------------------------------------------------------------
+
+
+def _take_model(model, runs):
+    """The sub-batch ``runs`` of a model: F, G blocks are batched when 3-D, PSDs when 2-D."""
+
+    def take(blocks, batched_ndim):
+        return {k: (v[runs] if np.ndim(v) == batched_ndim else v) for k, v in blocks.items()}
+
+    return ErrorModel(take(model.F, 3), take(model.G, 3), take(model.psd, 2))
+
+
+def _take_result(result, runs):
+    return AidingResult(result.z[runs], {k: v[runs] for k, v in result.H.items()}, result.R[runs],
+                        result.valid[runs], {k: v[runs] for k, v in result.cross_cov.items()})
+
+
+def _cycles(ekf, models, results, n_steps=6):
+    """Predict, two sources' updates, reset; returns the corrections and stats of every step."""
+    out = []
+    for step in range(n_steps):
+        ekf.predict(models[step % len(models)], DT)
+        stats = [ekf.update(res) for res in results[step % len(results)]]
+        out.append((ekf.reset(), stats, ekf.x.copy(), ekf.P.copy()))
+    return out
+
+
+@pytest.mark.parametrize("chunk_runs", [0, 16])
+def test_batch_independence(chunk_runs):
+    """Run 17 alone equals run 17 inside a batch of 65, stepped whole or in chunks of ~16 runs."""
+    n_runs = 65
+    models = [ins_model(n_runs, seed=s) for s in (0, 1)]
+    results = [[aiding_result(n_runs, 9, seed=10 + s), aiding_result(n_runs, 3, seed=20 + s, blocks=("pos",),
+                                                                      cross=())] for s in (0, 1)]
+    P0 = ins_P0(n_runs)
+    full = _cycles(ErrorStateEKF(LAYOUT18, P0, chunk_runs=chunk_runs), models, results)
+    run = [17]
+    alone = _cycles(ErrorStateEKF(LAYOUT18, P0[run]), [_take_model(m, run) for m in models],
+                    [[_take_result(r, run) for r in rs] for rs in results])
+    for (dx_f, st_f, _, P_f), (dx_a, st_a, _, P_a) in zip(full, alone):
+        # 1e-12: per-run arithmetic is the same; only reduction order inside vectorised loops may differ.
+        assert_rel(P_f[run], P_a, 1e-12)
+        for name in dx_f:
+            assert_rel(dx_f[name][run], dx_a[name], 1e-12)
+        for s_f, s_a in zip(st_f, st_a):
+            assert abs(s_f.nis[run[0]] - s_a.nis[0]) <= 1e-12 * s_a.nis[0]
+
+
+def test_invalid_runs_are_untouched():
+    n_runs = 5
+    ekf = ErrorStateEKF(LAYOUT18, ins_P0(n_runs))
+    ekf.predict(ins_model(n_runs), DT)
+    valid = np.array([True, False, True, False, True])
+    result = aiding_result(n_runs, 9, valid=valid)
+    result.z[~valid] = np.nan  # an invalid run's residual must not be read
+    x0, P0 = ekf.x.copy(), ekf.P.copy()
+    stats = ekf.update(result)
+    assert np.array_equal(ekf.P[~valid], P0[~valid]) and np.array_equal(ekf.x[~valid], x0[~valid])
+    assert not np.array_equal(ekf.P[valid], P0[valid])
+    assert np.isnan(stats.nis[~valid]).all() and np.isfinite(stats.nis[valid]).all()
+    assert np.isnan(stats.S[~valid]).all() and np.isnan(stats.innovation[~valid]).all()
+    assert np.array_equal(stats.applied, valid) and not ekf.diverged.any()
+
+
+def _run_with_bad(n_runs, bad_run, corrupt):
+    """Cycles of a batch where ``corrupt(result_list, step)`` may spoil run ``bad_run``; returns ekf and history."""
+    models = [ins_model(n_runs, seed=s) for s in (0, 1)]
+    results = [[aiding_result(n_runs, 9, seed=30 + s)] for s in range(6)]
+    for step, rs in enumerate(results):
+        corrupt(rs, step)
+    ekf = ErrorStateEKF(LAYOUT18, ins_P0(n_runs))
+    history = []
+    for step in range(6):
+        ekf.predict(models[step % 2], DT)
+        P_predicted = ekf.P.copy()
+        ekf.update(results[step][0])
+        history.append((ekf.x.copy(), ekf.P.copy(), ekf.diverged.copy(), P_predicted))
+        ekf.reset()
+    return ekf, history
+
+
+@pytest.mark.parametrize("kind", ["nan_measurement", "negative_variance"])
+def test_divergent_run_is_flagged_frozen_and_isolated(kind):
+    n_runs, bad, bad_step = 6, 2, 2
+
+    def corrupt(rs, step):
+        if step != bad_step:
+            return
+        if kind == "nan_measurement":
+            rs[0].z[bad, 4] = np.nan  # valid stays True
+        else:
+            rs[0].R[bad, 3, 3] = -50.0  # a negative measurement variance: S is not positive definite
+
+    ekf, hist = _run_with_bad(n_runs, bad, corrupt)
+    _, clean = _run_with_bad(n_runs, bad, lambda rs, step: None)
+    assert [bool(h[2][bad]) for h in hist] == [False] * bad_step + [True] * (6 - bad_step)
+    assert not ekf.diverged[np.arange(n_runs) != bad].any()
+    # Frozen: the failed update is not applied (the run keeps its predicted state of that step, x zero as after the
+    # reset), and later predicts and updates leave it bit-identical.
+    frozen_P = hist[bad_step][3][bad]
+    for x, P, _, P_predicted in hist[bad_step:]:
+        assert np.array_equal(P[bad], frozen_P) and np.array_equal(P_predicted[bad], frozen_P)
+        assert np.array_equal(x[bad], np.zeros(18))
+    # The other runs are exactly what a batch without the incident gives.
+    others = np.arange(n_runs) != bad
+    for (x, P, _, _), (x_c, P_c, _, _) in zip(hist, clean):
+        assert np.array_equal(P[others], P_c[others]) and np.array_equal(x[others], x_c[others])
+
+
+def test_nan_in_error_model_freezes_only_that_run():
+    n_runs, bad = 5, 3
+    model, clean = ins_model(n_runs), ins_model(n_runs)
+    model.F["omega", "att"] = model.F["omega", "att"].copy()
+    model.F["omega", "att"][bad, 1, 2] = np.nan  # e.g. the embedded VD model blew up in one run
+    ekf, ref = ErrorStateEKF(LAYOUT18, ins_P0(n_runs)), ErrorStateEKF(LAYOUT18, ins_P0(n_runs))
+    P_before = ekf.P.copy()
+    ekf.predict(model, DT)
+    ref.predict(clean, DT)
+    assert ekf.diverged.tolist() == [False, False, False, True, False]
+    assert np.array_equal(ekf.P[bad], P_before[bad])
+    others = np.arange(n_runs) != bad
+    assert np.array_equal(ekf.P[others], ref.P[others])
+    ekf.predict(clean, DT)  # frozen: a later, healthy model does not move it either
+    assert np.array_equal(ekf.P[bad], P_before[bad])
+
+
+def test_negative_initial_variance_is_flagged_at_construction():
+    P0 = ins_P0(3)
+    P0[1, 5, 5] = -1.0
+    ekf = ErrorStateEKF(LAYOUT18, P0)
+    assert ekf.diverged.tolist() == [False, True, False]
+    P_bad = ekf.P[1].copy()
+    ekf.predict(ins_model(3), DT)
+    assert np.array_equal(ekf.P[1], P_bad)
+
+
+def test_periodic_cholesky_check_flags_indefinite_P():
+    """A P with positive variances but a correlation above one is caught by the Cholesky test, not the sign test."""
+    n_runs = 4
+    P0 = ins_P0(n_runs)
+    P0[3, 0, 3] = P0[3, 3, 0] = 1.5 * np.sqrt(P0[3, 0, 0] * P0[3, 3, 3])  # |ρ(pos_n, vel_n)| = 1.5
+    ekf = ErrorStateEKF(LAYOUT18, P0, pd_check_every=3)
+    assert ekf.diverged[3]  # checked at construction too
+    ekf2 = ErrorStateEKF(LAYOUT18, ins_P0(n_runs), pd_check_every=3)
+    model = ins_model(n_runs)
+    ekf2.P[3, 0, 3] = ekf2.P[3, 3, 0] = 1.5 * np.sqrt(ekf2.P[3, 0, 0] * ekf2.P[3, 3, 3])
+    for _ in range(3):
+        assert not ekf2.diverged.any()
+        ekf2.predict(model, DT)
+    assert ekf2.diverged.tolist() == [False, False, False, True]
+
+
+def test_reset_returns_blocks_and_zeroes_x():
+    n_runs = 3
+    ekf = ErrorStateEKF(LAYOUT18, ins_P0(n_runs))
+    ekf.predict(ins_model(n_runs), DT)
+    ekf.update(aiding_result(n_runs, 9))
+    x = ekf.x.copy()
+    dx = ekf.reset()
+    assert list(dx) == list(LAYOUT18.names)
+    assert np.array_equal(np.concatenate([dx[name] for name in LAYOUT18.names], axis=1), x)
+    assert not ekf.x.any()
+
+
+def test_block_P0_and_all_invalid_update():
+    n_runs = 2
+    P0 = {"pos": np.eye(3) * 25, "vel": np.eye(3) * 0.25, "att": np.eye(3) * 1e-4, "bias_acc": np.eye(3) * 0.01,
+          "bias_gyro": np.eye(3) * 1e-3, "omega": np.broadcast_to(np.eye(3) * 1e-2, (n_runs, 3, 3))}
+    ekf = ErrorStateEKF(LAYOUT18, P0)
+    assert ekf.P.shape == (n_runs, 18, 18) and ekf.P[1, 17, 17] == 1e-2 and ekf.P[0, 0, 3] == 0
+    P_before = ekf.P.copy()
+    stats = ekf.update(aiding_result(n_runs, 4, valid=np.zeros(n_runs, bool)))
+    assert np.array_equal(ekf.P, P_before) and np.isnan(stats.nis).all() and not stats.applied.any()
