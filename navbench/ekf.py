@@ -191,13 +191,15 @@ class UpdateStats:
     """What one blocked update did, per run. Entries of runs it did not apply to are NaN.
 
     innovation (N, m) ``z − H x̂`` · S (N, m, m) innovation covariance · nis (N,) ``νᵀ S⁻¹ ν`` ·
-    applied (N,) bool: valid, not diverged before, ``S`` positive definite and a finite, variance-keeping result.
+    applied (N,) bool: valid, not diverged before, not gated, ``S`` positive definite and a finite,
+    variance-keeping result · gated (N,) bool: rejected by the result's chi-square gate (NIS above ``gate``).
     """
 
     innovation: np.ndarray
     S: np.ndarray
     nis: np.ndarray
     applied: np.ndarray
+    gated: np.ndarray
 
 
 def predict_dense(x: np.ndarray, P: np.ndarray, Phi: np.ndarray, Qd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -236,12 +238,13 @@ def update_correlated_dense(
     return x, P, _stats(nu, S, nis, applied)
 
 
-def _stats(nu, S, nis, applied) -> UpdateStats:
+def _stats(nu, S, nis, applied, gated=None) -> UpdateStats:
     return UpdateStats(
         innovation=np.where(applied[:, None], nu, np.nan),
         S=np.where(applied[:, None, None], S, np.nan),
         nis=np.where(applied, nis, np.nan),
         applied=applied,
+        gated=np.zeros_like(applied) if gated is None else gated,
     )
 
 
@@ -650,14 +653,24 @@ class ErrorStateEKF:
     def _update_chunk(self, plan: _UpdatePlan, result: AidingResult, runs: slice) -> UpdateStats:
         x, P, diverged = self.x[runs], self.P[runs], self.diverged[runs]  # views
         active = np.asarray(result.valid, bool) & ~diverged
+        gated = np.zeros_like(active)
         with np.errstate(invalid="ignore", over="ignore"):
             C, S, nu = plan.innovation_terms(x, P, result)
+            if np.isfinite(result.gate) and active.any():
+                # Chi-square innovation gate: only paid for when a source asks for it.
+                nis_pre = np.full(x.shape[0], np.inf)
+                ok = active & np.isfinite(nu).all(axis=1)
+                if ok.any():
+                    sol = np.linalg.solve(S[ok], nu[ok][..., None])[..., 0]
+                    nis_pre[ok] = np.einsum("ni,ni->n", nu[ok], sol)
+                gated = ok & ~(nis_pre <= result.gate)
+                active = active & ~gated
             if active.any():
                 nis, applied, failed = _apply_gain(x, P, C, S, nu, active, plan.ws)
                 diverged |= failed
             else:
                 nis, applied = np.full(x.shape[0], np.nan), active
-        return _stats(nu, S, nis, applied)
+        return _stats(nu, S, nis, applied, gated)
 
     def _chunks(self) -> list[slice]:
         """Runs are stepped in chunks of about ``chunk_runs`` so that one chunk's scratch arrays stay in cache."""

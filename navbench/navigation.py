@@ -44,7 +44,8 @@ class BatchResult:
     time_s (T_out,) · pos_err, vel_err (e frame), att_err (δλ, e frame, rad), euler_err (roll, pitch, yaw, rad) ·
     pos_sd, vel_sd, att_sd (filter 1σ) · nees (N, T_out) · nis {source: (N, T_out)} (NaN where no update) ·
     diagnostics {name: (N, T_out, ...)} from the sources · diverged (N,) bool · diverged_at_s (N,) (NaN if never) ·
-    dof_nees (int) · dof_nis {source: (N, T_out)} residual rows used.
+    nees_dof (int) · nis_dof {source: (N, T_out)} residual rows used · gated {source: (N,)} residuals rejected by
+    the source's chi-square gate.
     """
 
     time_s: np.ndarray
@@ -55,6 +56,7 @@ class BatchResult:
     diverged: np.ndarray
     diverged_at_s: np.ndarray
     nees_dof: int
+    gated: dict[str, np.ndarray] = field(default_factory=dict)
     attrs: dict[str, Any] = field(default_factory=dict)
 
 
@@ -183,6 +185,7 @@ class NavigationSystem:
         arrays["nees"] = np.full((n, n_out), np.nan, dtype=np.float32)
         nis = {src.name: np.full((n, n_out), np.nan, dtype=np.float32) for src in self.sources}
         nis_dof = {src.name: np.zeros((n, n_out), dtype=np.int16) for src in self.sources}
+        gated = {src.name: np.zeros(n, dtype=np.int32) for src in self.sources}
         diagnostics: dict[str, np.ndarray] = {}
         diverged_at = np.full(n, np.nan)
 
@@ -228,6 +231,7 @@ class NavigationSystem:
                 if result is None:
                     continue
                 stats = self.ekf.update(result)
+                gated[src.name] += stats.gated
                 if j >= 0:
                     nis[src.name][:, j] = stats.nis
                     nis_dof[src.name][:, j] = np.where(stats.applied, result.z.shape[1], 0)
@@ -250,5 +254,6 @@ class NavigationSystem:
             diverged=self.ekf.diverged.copy(),
             diverged_at_s=diverged_at,
             nees_dof=layout.size,
+            gated=gated,
             attrs={"strategy": self.strategy.id, "layout": list(layout.blocks)},
         )

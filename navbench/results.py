@@ -50,6 +50,9 @@ def batch_to_dataset(result: BatchResult, attrs: Mapping[str, Any] | None = None
                                       {"units": "1", "long_name": f"normalised innovation squared of {source}"})
         data_vars[f"nis_dof_{source}"] = (("run", "time"), result.nis_dof[source].astype(np.int16),
                                           {"units": "1", "long_name": f"residual rows of {source} (0: no update)"})
+    for source, counts in result.gated.items():
+        data_vars[f"gated_{source}"] = (("run",), counts.astype(np.int32),
+                                        {"long_name": f"residuals of {source} rejected by its chi-square gate"})
     data_vars["diverged"] = (("run",), result.diverged.astype(np.int8), {"long_name": "1 if the filter diverged"})
     data_vars["diverged_at_s"] = (("run",), result.diverged_at_s, {"units": "s"})
     coords = {
@@ -89,3 +92,5 @@ def open_dataset(path: str | Path):
         out = ds.load()
     out["diverged"] = out["diverged"].astype(bool)
     return out
+
+from navbench.store import open_cell  # noqa: E402, F401  (re-export: navbench.results.open_cell(results_dir, cell))

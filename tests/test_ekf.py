@@ -488,3 +488,30 @@ def test_block_P0_and_all_invalid_update():
     P_before = ekf.P.copy()
     stats = ekf.update(aiding_result(n_runs, 4, valid=np.zeros(n_runs, bool)))
     assert np.array_equal(ekf.P, P_before) and np.isnan(stats.nis).all() and not stats.applied.any()
+
+
+def test_chi_square_gate_rejects_only_the_outlier():
+    """A gate at the 99.9 % chi-square quantile rejects a 50σ residual and leaves the other runs' update unchanged."""
+    from scipy.stats import chi2
+
+    from navbench.ekf import ErrorStateEKF
+    from navbench.protocols import AidingResult, ErrorLayout
+
+    layout = ErrorLayout((("pos", 3),))
+    n = 4
+    P0 = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
+    z = np.tile([0.5, -0.2, 0.1], (n, 1))
+    z[2] = 50.0  # S = P + R = 2 I: NIS = 3·50²/2, far beyond any sensible gate
+    H = {"pos": np.broadcast_to(np.eye(3), (n, 3, 3))}
+    R = np.broadcast_to(np.eye(3), (n, 3, 3))
+    gate = chi2.ppf(0.999, 3)
+    gated_filter = ErrorStateEKF(layout, P0)
+    stats = gated_filter.update(AidingResult(z=z, H=H, R=R, valid=np.ones(n, bool), gate=gate))
+    plain = ErrorStateEKF(layout, P0)
+    plain.update(AidingResult(z=z, H=H, R=R, valid=np.ones(n, bool)))
+    assert stats.gated.tolist() == [False, False, True, False]
+    assert stats.applied.tolist() == [True, True, False, True]
+    np.testing.assert_array_equal(gated_filter.P[2], P0[2])  # the rejected run is untouched
+    keep = [0, 1, 3]
+    np.testing.assert_allclose(gated_filter.P[keep], plain.P[keep], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(gated_filter.x[keep], plain.x[keep], rtol=0, atol=1e-15)

@@ -1,0 +1,409 @@
+"""Matrix files: the ``[matrix]`` table of a scenario file, validated and expanded into cells and work units.
+
+Schema (every key optional except ``strategies``)::
+
+    [matrix]
+    strategies = ["unaided", "vd-l1"]   # registered ids or inline [strategies.<id>] tables; non-empty, unique
+    runs = 300                          # Monte Carlo runs per cell (global run indices 0 … runs-1)
+    seed = 2014                         # master seed
+    output_rate_hz = 10.0               # recorded output rate (must not exceed scenario.filter_rate_hz)
+    chunk_runs = 25                     # runs per work unit (the unit of parallelism and of resuming)
+    settle_s = 30.0                     # the runs table's RMS metrics average over t >= settle_s (paper: 30 s)
+
+    [[matrix.sweep]]                    # zero or more; cells = strategies x product of all sweeps
+    param = "sensors.usbl.range_sd_m"   # a scenario leaf (scenario/truth/initial_error/sensors …), or
+                                        # "aiding.<source>.<parameter>" / "propagator.<parameter>" of the strategies
+    values = [0.3, 0.6]                 # non-empty list (numbers, booleans, strings, or lists, e.g. outage windows)
+    name = "range_sd"                   # optional short name: cell ids and the runs.parquet column (default: param)
+    labels = ["0.3", "0.6"]             # optional, one per value: how each value appears in cell ids
+
+A strategy sweep applies only to the strategies that have that aiding source (``unaided`` is not multiplied by a
+sweep of ``aiding.vehicle_dynamics.level``). Cell ids are ``<strategy>`` followed by ``__<name>=<label>`` per sweep,
+restricted to ``[A-Za-z0-9._=+-]`` so they are safe file names. Every cell's scenario and strategy are resolved, and
+the swept parameters checked against the components' factories, in :func:`resolve_matrix` — before anything runs or
+is written — so a typo is one :class:`~navbench.errors.ConfigError` naming the key, the value and what is allowed.
+
+Each cell has a content hash of everything that determines its numbers (resolved scenario, strategy, seed, output
+rate, the versions of navbench and of the plugins that provide its components) but not of ``runs`` or
+``chunk_runs``: run ``i`` of a cell gives the same numbers in any batch (see :mod:`navbench.rng`).
+"""
+
+from __future__ import annotations
+
+import copy
+import inspect
+import itertools
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from navbench.config import Field, check_factory_table, check_table, check_value, content_hash, load_toml
+from navbench.errors import ConfigError, NavbenchError
+from navbench.scenario import Scenario, resolve_scenario
+from navbench.strategy import ComponentSpec, Strategy, resolve_strategy
+
+MATRIX_FIELDS = {
+    "strategies": Field(list, None),
+    "runs": Field(int, 300, minimum=1, maximum=10_000_000),
+    "seed": Field(int, 0, minimum=0, maximum=2**63 - 1),
+    "output_rate_hz": Field(float, 10.0, minimum=0.0, exclusive_minimum=True),
+    "chunk_runs": Field(int, 25, minimum=1, maximum=100_000),
+    "settle_s": Field(float, 30.0, minimum=0.0),
+    "sweep": Field(list, []),
+}
+SWEEP_FIELDS = {
+    "param": Field(str, None),
+    "values": Field(list, None),
+    "name": Field(str, ""),
+    "labels": Field(list, []),
+}
+#: Scenario tables a sweep may reach into (``scenario.name`` is excluded: it keys the random streams).
+SCENARIO_SWEEP_ROOTS = ("scenario", "truth", "initial_error", "sensors")
+STRATEGY_SWEEP_ROOTS = ("aiding", "propagator")
+_UNSAFE = re.compile(r"[^A-Za-z0-9._=+-]+")
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """One ``[[matrix.sweep]]`` entry: ``param`` over ``values``; ``labels`` are the values as they appear in ids."""
+
+    param: str
+    values: tuple[Any, ...]
+    name: str
+    labels: tuple[str, ...]
+
+    @property
+    def on_strategy(self) -> bool:
+        return self.param.split(".", 1)[0] in STRATEGY_SWEEP_ROOTS
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One benchmark cell: a strategy on a scenario, with the swept parameter values that made it."""
+
+    id: str
+    strategy: Strategy
+    scenario: Scenario
+    params: Mapping[str, Any]  #: sweep name → value (only the sweeps applied to this cell)
+    labels: Mapping[str, str]  #: sweep name → label
+    hash: str  #: content hash of everything that determines the cell's numbers (not runs, not chunking)
+
+    @property
+    def outages_s(self) -> list[list[float]]:
+        return self.scenario.data["sensors"].get("usbl", {}).get("outages_s", [])
+
+
+@dataclass(frozen=True)
+class WorkUnit:
+    """One piece of work: a cell's strategy over a contiguous chunk of global run indices (picklable)."""
+
+    cell_id: str
+    cell_hash: str
+    scenario: Scenario
+    strategy: Strategy
+    runs: tuple[int, ...]
+    seed: int
+    output_rate_hz: float
+    plugin_modules: tuple[str, ...] = ()  #: the CLI's ``-p`` modules, so workers build the same registry
+
+    @property
+    def label(self) -> str:
+        return f"cell {self.cell_id!r} runs {self.runs[0]}-{self.runs[-1]}"
+
+
+@dataclass(frozen=True)
+class MatrixPlan:
+    """A validated, expanded matrix: what ``navbench matrix`` computes."""
+
+    source: str
+    scenario: Scenario  #: the base scenario (before scenario sweeps)
+    cells: tuple[Cell, ...]
+    sweeps: tuple[Sweep, ...]
+    runs: int
+    seed: int
+    output_rate_hz: float
+    chunk_runs: int
+    settle_s: float
+    config: Mapping[str, Any]  #: the resolved configuration (JSON-able), as recorded in the manifest
+    config_hash: str
+    plugin_modules: tuple[str, ...] = ()
+
+    def chunks(self) -> list[tuple[int, ...]]:
+        """The run chunks of every cell, in run order: ``(0 … chunk_runs-1), (chunk_runs …), …``."""
+        return [tuple(range(i, min(i + self.chunk_runs, self.runs))) for i in range(0, self.runs, self.chunk_runs)]
+
+    def cell(self, cell_id: str) -> Cell:
+        for cell in self.cells:
+            if cell.id == cell_id:
+                return cell
+        raise KeyError(cell_id)
+
+    def unit(self, cell: Cell, runs: tuple[int, ...]) -> WorkUnit:
+        return WorkUnit(cell.id, cell.hash, cell.scenario, cell.strategy, tuple(runs), self.seed,
+                        self.output_rate_hz, self.plugin_modules)
+
+    @property
+    def n_units(self) -> int:
+        return len(self.cells) * len(self.chunks())
+
+
+# -- values and ids --------------------------------------------------------------------------------------------------
+
+def format_value(value: Any) -> str:
+    """A sweep value as it appears in cell ids: shortest float repr, ``true``/``false``, lists joined by ``_``/``-``."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, list):
+        return "_".join(format_value(v) if not isinstance(v, list) else "-".join(map(format_value, v)) for v in value)
+    return str(value)
+
+
+def safe_id(text: str) -> str:
+    """``text`` with every run of characters outside ``[A-Za-z0-9._=+-]`` replaced by ``_`` (a safe file name)."""
+    out = _UNSAFE.sub("_", text).strip("._")
+    return out or "_"
+
+
+def _set_path(raw: dict, resolved: Mapping[str, Any], path: str, value: Any, where: str) -> None:
+    """Set a dotted leaf in the raw scenario tables; its parent tables must exist in the resolved scenario.
+
+    The raw tables (not the resolved ones) are overridden, so the sweep is validated exactly as if the value had
+    been written in the file; a parent table the file omits but the scenario has (e.g. ``[truth.current]``) is
+    created.
+    """
+    *parents, leaf = path.split(".")
+    node, res = raw, resolved
+    for depth, key in enumerate(parents):
+        child = res.get(key) if isinstance(res, Mapping) else None
+        if not isinstance(child, Mapping):
+            prefix = ".".join(parents[: depth + 1])
+            have = ", ".join(sorted(res)) if isinstance(res, Mapping) else "none (not a table)"
+            raise ConfigError(f"{where}: param = {path!r}: there is no table [{prefix}] in the scenario; "
+                              f"tables here: {have}")
+        res = child
+        node = node.setdefault(key, {})
+        if not isinstance(node, dict):
+            raise ConfigError(f"{where}: param = {path!r}: [{'.'.join(parents[: depth + 1])}] is not a table")
+    node[leaf] = copy.deepcopy(value)
+
+
+# -- validation ------------------------------------------------------------------------------------------------------
+
+def _check_sweeps(entries: list[Any]) -> tuple[Sweep, ...]:
+    sweeps: list[Sweep] = []
+    for i, entry in enumerate(entries):
+        where = f"matrix.sweep[{i}]"
+        table = check_table(where, entry, SWEEP_FIELDS)
+        for key in ("param", "values"):
+            if table[key] is None:
+                raise ConfigError(f"{where}.{key} is missing: a sweep needs param (a dotted path) and values (a list)")
+        param, values = table["param"], table["values"]
+        segments = param.split(".")
+        roots = SCENARIO_SWEEP_ROOTS + STRATEGY_SWEEP_ROOTS
+        if len(segments) < 2 or not all(segments) or segments[0] not in roots:
+            raise ConfigError(f"{where}.param = {param!r}: expected a dotted path starting with one of "
+                              f"{', '.join(roots)} (e.g. 'sensors.usbl.range_sd_m', 'aiding.vehicle_dynamics.level')")
+        if param in ("scenario.name", "scenario.description"):
+            raise ConfigError(f"{where}.param = {param!r}: cannot be swept (the scenario name keys the random "
+                              "streams, which every cell of a matrix shares)")
+        if segments[0] == "aiding" and len(segments) != 3:
+            raise ConfigError(f"{where}.param = {param!r}: expected 'aiding.<source id>.<parameter>'")
+        if segments[0] == "propagator" and len(segments) != 2:
+            raise ConfigError(f"{where}.param = {param!r}: expected 'propagator.<parameter>'")
+        if not values:
+            raise ConfigError(f"{where}.values = []: expected a non-empty list of values for {param}")
+        for j, value in enumerate(values):
+            if isinstance(value, dict):
+                raise ConfigError(f"{where}.values[{j}] = {value!r}: expected a number, boolean, string or list")
+        labels = table["labels"]
+        if labels:
+            if len(labels) != len(values) or not all(isinstance(s, str) and s for s in labels):
+                raise ConfigError(f"{where}.labels = {labels!r}: expected {len(values)} non-empty strings, one per "
+                                  "value")
+        else:
+            labels = [format_value(v) for v in values]
+        labels = [safe_id(s) for s in labels]
+        if len(set(labels)) != len(labels):
+            raise ConfigError(f"{where}.values = {values!r}: two values give the same cell label ({labels!r}); "
+                              "set labels")
+        name = table["name"] or param
+        if safe_id(name) != name:
+            raise ConfigError(f"{where}.name = {name!r}: allowed characters are letters, digits and . _ = + -")
+        if any(s.name == name for s in sweeps):
+            raise ConfigError(f"{where}.name = {name!r}: another sweep already uses this name (or param)")
+        sweeps.append(Sweep(param, tuple(values), name, tuple(labels)))
+    return tuple(sweeps)
+
+
+def _component_versions(registry, scenario: Scenario, strategy: Strategy) -> dict[str, str]:
+    """``kind:id`` → ``plugin version`` of every component a cell uses: an upgraded plugin invalidates the cell."""
+    used = [("plant", scenario.data["truth"]["plant"]), ("propagator", strategy.propagator.id)]
+    used += [("sensor", s) for s in scenario.data["sensors"]] + [("aiding", a) for a in strategy.aiding_ids]
+    out = {}
+    for kind, cid in used:
+        comp = registry.get(kind, cid)
+        out[f"{kind}:{cid}"] = f"{comp.plugin} {comp.distribution} {comp.version}".strip()
+    return out
+
+
+def _strategy_with(strategy: Strategy, param: str, value: Any) -> Strategy:
+    root, *rest = param.split(".")
+    if root == "propagator":
+        spec = strategy.propagator
+        return Strategy(strategy.id, strategy.description, ComponentSpec(spec.id, {**spec.params, rest[0]: value}),
+                        strategy.aiding)
+    source, key = rest
+    aiding = tuple(ComponentSpec(s.id, {**s.params, key: value}) if s.id == source else s for s in strategy.aiding)
+    return Strategy(strategy.id, strategy.description, strategy.propagator, aiding)
+
+
+def _check_component_param(registry, kind: str, cid: str, key: str, value: Any, where: str) -> None:
+    factory = registry.get(kind, cid).obj
+    params = inspect.signature(factory).parameters
+    if key in ("setup", "name") or key not in params:
+        allowed = sorted(p for p in params if p not in ("self", "setup", "name"))
+        raise ConfigError(f"{where}: unknown parameter {key!r} of {kind} {cid!r}; allowed: {', '.join(allowed)}")
+    try:
+        check_factory_table(f"{kind}.{cid}", {key: value}, factory)
+    except ConfigError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+
+
+def resolve_matrix(
+    raw: Mapping[str, Any],
+    registry,
+    source: str = "",
+    *,
+    runs: int | None = None,
+    seed: int | None = None,
+    chunk_runs: int | None = None,
+    plugin_modules: Sequence[str] = (),
+) -> MatrixPlan:
+    """Validate a raw matrix file (scenario tables + ``[matrix]`` + optional ``[strategies]``) and expand it.
+
+    ``runs``, ``seed`` and ``chunk_runs`` override the file (the CLI's ``--runs``, ``--seed``, ``--chunk-runs``).
+    Raises :class:`~navbench.errors.ConfigError` (or ComponentError for an unknown id) before anything is computed.
+    """
+    base = resolve_scenario(raw, registry, source)
+    if "matrix" not in raw:
+        raise ConfigError(f"{source or 'the file'}: no [matrix] table; a matrix needs at least matrix.strategies")
+    table = check_table("matrix", raw["matrix"], MATRIX_FIELDS)
+    for key, value in (("runs", runs), ("seed", seed), ("chunk_runs", chunk_runs)):
+        if value is not None:
+            table[key] = check_value(f"--{key.replace('_', '-')}", value, MATRIX_FIELDS[key])
+    ids = table["strategies"]
+    if ids is None:
+        raise ConfigError("matrix.strategies is missing: expected a non-empty list of strategy ids")
+    if not ids or not all(isinstance(s, str) and s for s in ids):
+        raise ConfigError(f"matrix.strategies = {ids!r}: expected a non-empty list of strategy ids (strings)")
+    if len(set(ids)) != len(ids):
+        raise ConfigError(f"matrix.strategies = {ids!r}: a strategy may appear only once")
+    inline = raw.get("strategies") or {}
+    if not isinstance(inline, Mapping):
+        raise ConfigError(f"strategies = {inline!r}: expected [strategies.<id>] tables")
+    strategies = []
+    for i, sid in enumerate(ids):
+        try:
+            strategies.append(resolve_strategy(sid, registry, inline))
+        except NavbenchError as exc:
+            known = sorted(set(registry.ids("strategy")) | set(inline))
+            raise ConfigError(f"matrix.strategies[{i}] = {sid!r}: {exc}"
+                              + ("" if "registered" in str(exc) else f"; known strategies: {', '.join(known)}")
+                              ) from None
+    filter_rate = base.data["scenario"]["filter_rate_hz"]
+    if table["output_rate_hz"] > filter_rate:
+        raise ConfigError(f"matrix.output_rate_hz = {table['output_rate_hz']!r}: must be <= "
+                          f"scenario.filter_rate_hz ({filter_rate!r})")
+    sweeps = _check_sweeps(table["sweep"])
+
+    # Scenario sweeps: every combination resolved (and so validated) once, shared by all strategies.
+    base_tables = {k: v for k, v in raw.items() if k != "strategies"}
+    scenario_sweeps = [s for s in sweeps if not s.on_strategy]
+    scenario_combos: list[tuple[Scenario, list[tuple[Sweep, int]]]] = []
+    for combo in itertools.product(*(range(len(s.values)) for s in scenario_sweeps)):
+        tables = copy.deepcopy(base_tables)
+        picks = list(zip(scenario_sweeps, combo))
+        for sweep, j in picks:
+            where = f"matrix.sweep[{sweeps.index(sweep)}]"
+            _set_path(tables, base.data, sweep.param, sweep.values[j], where)
+        try:
+            scenario = resolve_scenario(tables, registry, source) if picks else base
+        except ConfigError as exc:
+            swept = ", ".join(f"{s.param} = {s.values[j]!r}" for s, j in picks)
+            raise ConfigError(f"matrix.sweep ({swept}): {exc}") from None
+        scenario_combos.append((scenario, picks))
+
+    strategy_sweeps = [s for s in sweeps if s.on_strategy]
+    for sweep in strategy_sweeps:
+        where = f"matrix.sweep[{sweeps.index(sweep)}]"
+        root, *rest = sweep.param.split(".")
+        if root == "aiding":
+            users = [st for st in strategies if rest[0] in st.aiding_ids]
+            if not users:
+                listing = "; ".join(f"{st.id}: {', '.join(st.aiding_ids) or 'none'}" for st in strategies)
+                raise ConfigError(f"{where}.param = {sweep.param!r}: no strategy of the matrix has aiding source "
+                                  f"{rest[0]!r} (aiding sources: {listing})")
+            for value in sweep.values:
+                _check_component_param(registry, "aiding", rest[0], rest[1], value, f"{where}.param = {sweep.param!r}")
+        else:
+            for st in strategies:
+                for value in sweep.values:
+                    _check_component_param(registry, "propagator", st.propagator.id, rest[0], value,
+                                           f"{where}.param = {sweep.param!r}")
+
+    if table["settle_s"] >= base.duration_s:
+        raise ConfigError(f"matrix.settle_s = {table['settle_s']!r}: must be < scenario.duration_s "
+                          f"({base.duration_s!r}), or every RMS metric is empty")
+    common = {"seed": table["seed"], "output_rate_hz": table["output_rate_hz"], "settle_s": table["settle_s"]}
+    from navbench import __version__
+
+    cells: list[Cell] = []
+    for strategy in strategies:
+        applicable = [s for s in strategy_sweeps
+                      if s.param.split(".")[0] == "propagator" or s.param.split(".")[1] in strategy.aiding_ids]
+        for scenario, scen_picks in scenario_combos:
+            for combo in itertools.product(*(range(len(s.values)) for s in applicable)):
+                picks = scen_picks + list(zip(applicable, combo))
+                picks.sort(key=lambda p: sweeps.index(p[0]))  # ids list sweeps in file order
+                cell_strategy = strategy
+                for sweep, j in zip(applicable, combo):
+                    cell_strategy = _strategy_with(cell_strategy, sweep.param, sweep.values[j])
+                cell_id = safe_id(strategy.id) + "".join(f"__{s.name}={s.labels[j]}" for s, j in picks)
+                identity = {
+                    "scenario": scenario.data, "strategy": cell_strategy.to_dict(), **common,
+                    "navbench": __version__, "components": _component_versions(registry, scenario, cell_strategy),
+                }
+                cells.append(Cell(cell_id, cell_strategy, scenario, {s.name: s.values[j] for s, j in picks},
+                                  {s.name: s.labels[j] for s, j in picks}, content_hash(identity)))
+    seen: dict[str, Cell] = {}
+    for cell in cells:
+        if cell.id in seen:
+            raise ConfigError(f"two cells have the id {cell.id!r}; give the strategies or sweeps distinct names/labels")
+        seen[cell.id] = cell
+
+    config = {
+        "matrix": {k: v for k, v in table.items() if k != "sweep"},
+        "sweeps": [{"param": s.param, "name": s.name, "values": list(s.values), "labels": list(s.labels)}
+                   for s in sweeps],
+        "scenario": base.data,
+        "strategies": {st.id: st.to_dict() for st in strategies},
+        "cells": {c.id: {"strategy": c.strategy.id, "params": dict(c.params), "hash": c.hash} for c in cells},
+    }
+    return MatrixPlan(
+        source=source, scenario=base, cells=tuple(cells), sweeps=sweeps, runs=table["runs"], seed=table["seed"],
+        output_rate_hz=table["output_rate_hz"], chunk_runs=table["chunk_runs"],
+        settle_s=table["settle_s"], config=config,
+        config_hash=content_hash(config), plugin_modules=tuple(plugin_modules),
+    )
+
+
+def load_matrix(path: str | Path, registry, **overrides: Any) -> MatrixPlan:
+    """Load, validate and expand a matrix file (see :func:`resolve_matrix` for ``overrides``)."""
+    return resolve_matrix(load_toml(path), registry, str(path), **overrides)
+
+
+__all__ = ["Cell", "MatrixPlan", "Sweep", "WorkUnit", "format_value", "load_matrix", "resolve_matrix", "safe_id"]

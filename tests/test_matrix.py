@@ -1,0 +1,366 @@
+"""``navbench matrix``: schema and sweep expansion, executors, the result store, resume, failure isolation.
+
+Tiny scenarios (8 s of the INFANTE surrogate mission, 6–8 runs) keep every test to seconds; bitwise identity is
+checked on the files themselves (``cells/<cell>.nc`` bytes) and on ``runs.parquet`` with exact comparison.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from navbench.errors import ConfigError, NavbenchError
+from navbench.executors import DaskExecutor, ProcessExecutor, Progress, SerialExecutor, run_matrix
+from navbench.matrix import resolve_matrix
+from navbench.plugins import load_registry
+from navbench.store import ResultStore, read_manifest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+SCENARIO = """
+[scenario]
+name = "tiny"
+duration_s = 8.0
+imu_rate_hz = 100.0
+filter_rate_hz = 50.0
+[truth]
+plant = "infante"
+[sensors.imu]
+[sensors.magnetometer]
+[sensors.usbl]
+transponder_e_m = [0.0, 200.0, 0.0]
+outages_s = [[3.0, 5.0], [6.0, 7.0]]
+[sensors.actuators]
+"""
+
+
+def matrix_text(strategies=("unaided", "vd-l0"), runs=8, chunk_runs=25, extra=""):
+    return SCENARIO + textwrap.dedent(f"""
+        [matrix]
+        strategies = {json.dumps(list(strategies))}
+        runs = {runs}
+        seed = 11
+        chunk_runs = {chunk_runs}
+        settle_s = 2.0
+        """) + textwrap.dedent(extra)
+
+
+@pytest.fixture(autouse=True)
+def truth_cache(tmp_path_factory, monkeypatch):
+    # One truth cache for the whole module (the truth of "tiny" is generated once), outside the user's home.
+    monkeypatch.setenv("NAVBENCH_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "navbench-cache"))
+
+
+@pytest.fixture(scope="module")
+def registry():
+    return load_registry()
+
+
+def parse(text: str):
+    import tomllib
+
+    return tomllib.loads(text)
+
+
+def plan_of(text, registry, **kw):
+    return resolve_matrix(parse(text), registry, "test.toml", **kw)
+
+
+def run_store(plan, registry, out, executor):
+    store = ResultStore.open(out, plan, registry)
+    return run_matrix(plan, store, executor, registry)
+
+
+def cli(*args, env_extra=None, **kw):
+    env = dict(os.environ, **(env_extra or {}))
+    return subprocess.run([sys.executable, "-m", "navbench.cli", *args], capture_output=True, text=True, env=env,
+                          cwd=kw.pop("cwd", None), timeout=kw.pop("timeout", 120))
+
+
+def cell_bytes(out: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted((out / "cells").glob("*.nc"))}
+
+
+# -- schema and expansion --------------------------------------------------------------------------------------------
+
+def test_sweeps_expand_into_cells_with_readable_ids(registry):
+    text = matrix_text(("unaided", "vd-l1"), extra="""
+        [[matrix.sweep]]
+        param = "sensors.usbl.range_sd_m"
+        values = [0.3, 0.6]
+        [[matrix.sweep]]
+        param = "aiding.vehicle_dynamics.level"
+        name = "level"
+        values = [1, 2.5]
+        """)
+    plan = plan_of(text, registry)
+    ids = [c.id for c in plan.cells]
+    # unaided has no vehicle_dynamics source: only the scenario sweep multiplies it (2 cells); vd-l1 gets 2 x 2.
+    assert ids == [
+        "unaided__sensors.usbl.range_sd_m=0.3", "unaided__sensors.usbl.range_sd_m=0.6",
+        "vd-l1__sensors.usbl.range_sd_m=0.3__level=1", "vd-l1__sensors.usbl.range_sd_m=0.3__level=2.5",
+        "vd-l1__sensors.usbl.range_sd_m=0.6__level=1", "vd-l1__sensors.usbl.range_sd_m=0.6__level=2.5",
+    ]
+    cell = plan.cell("vd-l1__sensors.usbl.range_sd_m=0.6__level=2.5")
+    assert cell.scenario.data["sensors"]["usbl"]["range_sd_m"] == 0.6
+    vd = [s for s in cell.strategy.aiding if s.id == "vehicle_dynamics"][0]
+    assert vd.params["level"] == 2.5
+    assert cell.scenario.name == "tiny"  # streams are keyed by the name: every cell sees the same draws
+    assert len({c.hash for c in plan.cells}) == len(plan.cells)
+    # The hash is of what determines the numbers, not of how many runs or how they are chunked.
+    other = plan_of(text, registry, runs=3, chunk_runs=1)
+    assert [c.hash for c in other.cells] == [c.hash for c in plan.cells]
+    assert plan_of(text, registry, seed=12).cells[0].hash != plan.cells[0].hash
+    assert plan.chunks() == [tuple(range(8))]
+    assert plan_of(text, registry, chunk_runs=3).chunks() == [(0, 1, 2), (3, 4, 5), (6, 7)]
+
+
+def test_list_values_and_labels_give_safe_ids(registry):
+    plan = plan_of(matrix_text(("unaided",), extra="""
+        [[matrix.sweep]]
+        param = "sensors.usbl.outages_s"
+        name = "outages"
+        values = [[[3.0, 5.0]], [[2.0, 6.0], [6.5, 7.5]]]
+        [[matrix.sweep]]
+        param = "truth.current.speed_mps"
+        values = [0.0]
+        labels = ["no current/ever"]
+        """), registry)
+    assert [c.id for c in plan.cells] == ["unaided__outages=3.0-5.0__truth.current.speed_mps=no_current_ever",
+                                          "unaided__outages=2.0-6.0_6.5-7.5__truth.current.speed_mps=no_current_ever"]
+    assert plan.cells[1].outages_s == [[2.0, 6.0], [6.5, 7.5]]
+
+
+@pytest.mark.parametrize("extra, matrix_over, expect", [
+    ("", {"strategies": ["nope"]}, "matrix.strategies[0] = 'nope'"),
+    ("", {"strategies": []}, "matrix.strategies = []"),
+    ("", {"runs": 0}, "matrix.runs = 0: must be >= 1"),
+    ("", {"runs": "8"}, "matrix.runs = '8': expected a integer"),
+    ("", {"chunk": 3}, "unknown key matrix.chunk"),
+    ("", {"output_rate_hz": 100.0}, "matrix.output_rate_hz = 100.0: must be <= scenario.filter_rate_hz"),
+    ("[[matrix.sweep]]\nparam = 'sensors.usbl.range_sd_m'\nvalues = []\n", {}, "matrix.sweep[0].values = []"),
+    ("[[matrix.sweep]]\nparam = 'sensors.dvl.rate_hz'\nvalues = [1.0]\n", {}, "no table [sensors.dvl]"),
+    ("[[matrix.sweep]]\nparam = 'sensors.usbl.range_sd'\nvalues = [1.0]\n", {}, "unknown key sensors.usbl.range_sd"),
+    ("[[matrix.sweep]]\nparam = 'scenario.name'\nvalues = ['a']\n", {}, "cannot be swept"),
+    ("[[matrix.sweep]]\nparam = 'usbl.range_sd_m'\nvalues = [1.0]\n", {}, "expected a dotted path"),
+    ("[[matrix.sweep]]\nparam = 'aiding.vehicle_dynamics.level'\nvalues = [1]\n", {"strategies": ["unaided"]},
+     "no strategy of the matrix has aiding source 'vehicle_dynamics'"),
+    ("[[matrix.sweep]]\nparam = 'aiding.vehicle_dynamics.levle'\nvalues = [1]\n", {},
+     "unknown parameter 'levle' of aiding 'vehicle_dynamics'"),
+    ("[[matrix.sweep]]\nparam = 'aiding.vehicle_dynamics.level'\nvalues = ['high']\n", {}, "expected a number"),
+    ("[[matrix.sweep]]\nparam = 'sensors.usbl.range_sd_m'\nvalues = [0.3]\nlabels = ['a', 'b']\n", {},
+     "matrix.sweep[0].labels"),
+])
+def test_malformed_matrix_is_one_config_error(registry, extra, matrix_over, expect):
+    raw = parse(matrix_text(extra=extra))
+    raw["matrix"].update(matrix_over)
+    with pytest.raises(NavbenchError) as info:
+        resolve_matrix(raw, registry, "test.toml")
+    message = str(info.value)
+    assert expect in message
+    assert "\n" not in message
+
+
+def test_cli_bad_matrix_writes_nothing(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(matrix_text(("unaided", "vd-l9")))
+    out = tmp_path / "out"
+    proc = cli("matrix", str(bad), "--out", str(out), "--workers", "1")
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("navbench: error: matrix.strategies[1] = 'vd-l9'")
+    assert "vd-l1" in lines[0]  # the allowed ids are listed
+    assert not out.exists() and proc.stdout == ""
+    bad.write_text(matrix_text() + "\n[matrix.sweep\n")  # not TOML
+    proc = cli("matrix", str(bad), "--out", str(out))
+    assert proc.returncode == 2 and "not valid TOML" in proc.stderr and not out.exists()
+
+
+# -- identical results across executors and chunkings ----------------------------------------------------------------
+
+def test_executors_and_chunkings_are_bitwise_identical(tmp_path, registry):
+    from navbench.pipeline import run_strategy
+    from navbench.results import open_cell
+
+    text = matrix_text(("unaided", "vd-l0"), runs=8)
+    whole = plan_of(text, registry)  # chunk_runs 25 >= runs: one unit per cell
+    seven = plan_of(text, registry, chunk_runs=7)  # units (0-6), (7)
+    outs = {}
+    for name, plan, executor in [("serial-whole", whole, SerialExecutor(registry)),
+                                 ("serial-7", seven, SerialExecutor(registry)),
+                                 ("local-7", seven, ProcessExecutor(2)),
+                                 ("dask-7", seven, DaskExecutor(workers=2))]:
+        outs[name] = tmp_path / name
+        outcome = run_store(plan, registry, outs[name], executor)
+        assert outcome.ok and outcome.units_computed == len(plan.cells) * len(plan.chunks()), name
+    reference = cell_bytes(outs["serial-whole"])
+    assert set(reference) == {"unaided.nc", "vd-l0.nc"}
+    table = pd.read_parquet(outs["serial-whole"] / "runs.parquet")
+    assert len(table) == 16 and np.isfinite(table["pos_rms_m"]).all()
+    for name, out in outs.items():
+        assert cell_bytes(out) == reference, name  # the netCDF files byte for byte
+        pd.testing.assert_frame_equal(pd.read_parquet(out / "runs.parquet"), table, check_exact=True)
+    # The store holds what the pipeline computes for all runs in one batch (independent of the store's assembly).
+    ds = open_cell(outs["dask-7"], "vd-l0")
+    direct = run_strategy(whole.cell("vd-l0").scenario, whole.cell("vd-l0").strategy, registry, tuple(range(8)), 11)
+    for key in ("pos_err", "att_sd", "vd_omega_err", "nees"):
+        np.testing.assert_array_equal(ds[key].values, direct.arrays[key])
+    assert ds["pos_err"].dims == ("run", "time", "axis_ned") and ds["pos_err"].dtype == np.float32
+    manifest = read_manifest(outs["local-7"])
+    assert manifest["cells"]["vd-l0"]["status"] == "complete" and manifest["status"] == "complete"
+    assert manifest["sessions"][-1]["executor"] == "local" and manifest["sessions"][-1]["workers"] == 2
+    assert "navbench_vehicle_dynamics" in manifest["plugins"]
+
+
+def test_rerun_reuses_and_config_change_recomputes(tmp_path, registry):
+    out = tmp_path / "store"
+    plan = plan_of(matrix_text(("unaided",), runs=6, chunk_runs=3), registry)
+    run_store(plan, registry, out, SerialExecutor(registry))
+    first = cell_bytes(out)
+    again = run_store(plan, registry, out, SerialExecutor(registry))
+    assert again.units_computed == 0 and again.reused == ["unaided"]
+    # More runs: the cell is split into the chunks it covers, only the new chunk (6-8) is computed.
+    more = run_store(plan_of(matrix_text(("unaided",), runs=9, chunk_runs=3), registry), registry, out,
+                     SerialExecutor(registry))
+    assert more.units_computed == 1
+    nine = read_manifest(out)
+    assert nine["sessions"][-1]["units_computed"] == {"unaided": 1}
+    # A changed scenario value changes the cell hash: recomputed, never reused.
+    changed = plan_of(matrix_text(("unaided",), runs=6, chunk_runs=3).replace("[sensors.magnetometer]",
+                                                                              "[sensors.magnetometer]\nrate_hz = 25.0"),
+                      registry)
+    redo = run_store(changed, registry, out, SerialExecutor(registry))
+    assert redo.units_computed == 2 and cell_bytes(out) != first
+
+
+def test_sigkill_then_resume_finishes_identically(tmp_path, registry):
+    text = matrix_text(("unaided", "vd-l0", "vd-l1"), runs=6, chunk_runs=3)
+    matrix = tmp_path / "m.toml"
+    matrix.write_text(text)
+    out, fresh = tmp_path / "killed", tmp_path / "fresh"
+    proc = subprocess.Popen([sys.executable, "-m", "navbench.cli", "matrix", str(matrix), "--out", str(out),
+                             "--workers", "1", "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 60
+    while not (out / "cells" / "unaided.nc").exists():
+        assert proc.poll() is None, proc.communicate()[1].decode()
+        assert time.monotonic() < deadline, "the first cell never appeared"
+        time.sleep(0.01)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert proc.returncode == -signal.SIGKILL  # it was killed, not finished
+    killed = read_manifest(out)
+    assert killed["status"] == "running"  # nothing recorded an end: it really died mid-matrix
+    assert killed["cells"]["vd-l1"]["status"] != "complete"
+    mtime = (out / "cells" / "unaided.nc").stat().st_mtime_ns
+
+    resumed = cli("matrix", str(matrix), "--out", str(out), "--workers", "1", "--quiet")
+    assert resumed.returncode == 0, resumed.stderr
+    manifest = read_manifest(out)
+    computed = manifest["sessions"][-1]["units_computed"]
+    assert "unaided" not in computed and manifest["cells"]["unaided"]["reused"] is True
+    assert sum(computed.values()) <= 4  # at most the 2 unfinished cells x 2 chunks
+    assert (out / "cells" / "unaided.nc").stat().st_mtime_ns == mtime
+    assert len(manifest["sessions"]) == 2 and manifest["status"] == "complete"
+
+    assert run_store(plan_of(text, registry), registry, fresh, SerialExecutor(registry)).ok  # uninterrupted
+    assert cell_bytes(out) == cell_bytes(fresh)
+    pd.testing.assert_frame_equal(pd.read_parquet(out / "runs.parquet"), pd.read_parquet(fresh / "runs.parquet"),
+                                  check_exact=True)
+    assert not list((out / "cells").glob("*/chunk-*"))  # assembled cells leave no chunk files behind
+
+
+# -- failure isolation -----------------------------------------------------------------------------------------------
+
+FAILING_PLUGIN = '''
+"""A test plugin whose aiding source raises on its first residual."""
+from navbench import hookimpl
+
+
+class ExplodingAiding:
+    """Aiding source that raises (failure-isolation test)."""
+
+    extra_states = ()
+
+    def __init__(self, setup, name="exploding"):
+        self.name = name
+
+    def residual(self, ctx):
+        raise RuntimeError("the exploding aiding source exploded")
+
+
+@hookimpl
+def navbench_register(registry):
+    registry.add("aiding", "exploding", ExplodingAiding)
+    registry.add("strategy", "boom", {"description": "fails", "aiding": [{"id": "usbl_tight"}, {"id": "exploding"}]})
+'''
+
+
+@pytest.mark.parametrize("workers", ["1", "2"])
+def test_failing_plugin_fails_its_cell_only(tmp_path, workers):
+    (tmp_path / "navbench_test_exploding.py").write_text(FAILING_PLUGIN)
+    matrix = tmp_path / "m.toml"
+    matrix.write_text(matrix_text(("unaided", "boom"), runs=4, chunk_runs=2))
+    out = tmp_path / "out"
+    env = {"PYTHONPATH": os.pathsep.join([str(tmp_path), os.environ.get("PYTHONPATH", "")])}
+    proc = cli("-p", "navbench_test_exploding", "matrix", str(matrix), "--out", str(out), "--workers", workers,
+               env_extra=env)
+    assert proc.returncode == 1, proc.stderr
+    failed = [line for line in proc.stdout.splitlines() if "FAILED" in line and "boom" in line][0]
+    for part in ("cell 'boom' runs 0-1", "plugin 'navbench_test_exploding'", "aiding 'exploding'",
+                 "RuntimeError: the exploding aiding source exploded", "navbench_test_exploding.py"):
+        assert part in failed
+    assert "1 of 2 cell(s) FAILED" in proc.stdout
+    manifest = read_manifest(out)
+    assert manifest["cells"]["unaided"]["status"] == "complete"
+    assert manifest["cells"]["boom"]["status"] == "failed" and "Traceback" in manifest["cells"]["boom"]["traceback"]
+    assert manifest["status"] == "failed"
+    assert set(pd.read_parquet(out / "runs.parquet")["cell"]) == {"unaided"}
+    assert not (out / "cells" / "boom.nc").exists()
+
+
+# -- store and progress details --------------------------------------------------------------------------------------
+
+def test_store_refuses_foreign_directory_and_second_writer(tmp_path, registry):
+    plan = plan_of(matrix_text(("unaided",), runs=2), registry)
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "thesis.tex").write_text("keep me")
+    with pytest.raises(ConfigError, match="not a navbench result store"):
+        ResultStore.open(foreign, plan, registry)
+    store = ResultStore.open(tmp_path / "s", plan, registry)
+    with pytest.raises(ConfigError, match="another navbench matrix is writing"):
+        ResultStore.open(tmp_path / "s", plan, registry)
+    store.close("interrupted")
+    from navbench.results import open_cell
+
+    with pytest.raises(ConfigError, match="no complete cell 'unaided'"):
+        open_cell(tmp_path / "s", "unaided")
+
+
+def test_progress_log_lines_and_quiet():
+    import io
+
+    stream = io.StringIO()
+    progress = Progress(total_runs=100, total_cells=4, done_runs=25, done_cells=1, mode="log", stream=stream,
+                        every_s=0.0)
+    progress.advance(25)
+    progress.cell_done()
+    progress.close()
+    lines = stream.getvalue().splitlines()
+    assert lines[-1].startswith("navbench matrix: 50/100 runs (50%), cells 2/4 done")
+    assert "ETA" in lines[-1]
+    quiet = io.StringIO()
+    silent = Progress(100, 4, mode="none", stream=quiet)
+    silent.advance(10)
+    silent.message("FAILED x")
+    assert quiet.getvalue() == ""
