@@ -1,11 +1,13 @@
 #!/usr/bin/env bash
-# Set everything up and run the paper reproduction: the Morgado et al. (2014) Monte Carlo comparison.
-# Results go to results/morgado2014/ (override with OUT=...). Extra arguments go to the run command.
+# Set everything up and run the paper reproduction: the Morgado et al. (2014) Monte Carlo matrix
+# (unaided, vd-l1, vd-l2, vd-l3; 300 runs each) on all local cores, then its report when the report command exists.
+# Results go to results/morgado2014/ (override with OUT=...). Extra arguments go to 'navbench matrix'
+# (e.g. --runs 50, --executor dask). An interrupted run resumes where it stopped.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 OUT=${OUT:-results/morgado2014}
-RUNS=${RUNS:-300}
-for strategy in unaided vd-l1 vd-l2 vd-l3; do
-  .venv/bin/navbench run benchmarks/morgado2014.toml --strategy "$strategy" --runs "$RUNS" --out "$OUT" "$@"
-done
+.venv/bin/navbench matrix benchmarks/morgado2014.toml --out "$OUT" "$@"
+if .venv/bin/navbench report --help >/dev/null 2>&1; then
+  .venv/bin/navbench report "$OUT"
+fi
