@@ -163,3 +163,16 @@ def content_hash(data: Any) -> str:
     """A stable hash of a resolved configuration (canonical JSON, sorted keys), 16 hex digits."""
     text = json.dumps(data, sort_keys=True, separators=(",", ":"), default=str)
     return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
+
+
+def check_array(key: str, value, shape: tuple[int, ...] | None, allowed: str):
+    """``value`` as a finite float ``numpy`` array (of ``shape`` unless None), or a ConfigError naming ``key``."""
+    import numpy as np  # lazily: the CLI imports this module and must start fast
+
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{key} = {value!r}: expected {allowed}") from None
+    if (shape is not None and arr.shape != shape) or not np.all(np.isfinite(arr)):
+        raise ConfigError(f"{key} = {value!r}: expected {allowed}")
+    return arr

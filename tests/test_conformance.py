@@ -11,16 +11,8 @@ from navbench.protocols import AidingResult, ErrorModel
 from navbench_magnetometer.aiding import MagnetometerAiding
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _cache_dir(tmp_path_factory):
-    mp = pytest.MonkeyPatch()
-    mp.setenv("NAVBENCH_CACHE_DIR", str(tmp_path_factory.mktemp("navbench-cache")))
-    yield
-    mp.undo()
-
-
 @pytest.fixture(scope="module")
-def kit(_cache_dir):
+def kit():
     return testing.make_context(n_runs=4, seed=0, duration_s=10.0)
 
 

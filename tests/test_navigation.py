@@ -14,14 +14,6 @@ from navbench.rng import RunStreams
 from navbench.strategy import resolve_strategy
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _cache(tmp_path_factory):
-    mp = pytest.MonkeyPatch()
-    mp.setenv("NAVBENCH_CACHE_DIR", str(tmp_path_factory.mktemp("cache")))
-    yield
-    mp.undo()
-
-
 @pytest.fixture(scope="module")
 def short():
     return paper_scenario(duration_s=8.0, name="short-test")

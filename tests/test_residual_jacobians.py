@@ -20,14 +20,6 @@ STEPS = {"pos": 1e-3, "vel": 1e-4, "att": 1e-5, "bias_acc": 1e-4, "bias_gyro": 1
 STATES = [(0, 1.0), (1, 4.0), (2, 7.0)]  # (seed of the nav errors and plant draws, time s): three random states
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _cache_dir(tmp_path_factory):
-    mp = pytest.MonkeyPatch()
-    mp.setenv("NAVBENCH_CACHE_DIR", str(tmp_path_factory.mktemp("navbench-cache")))
-    yield
-    mp.undo()
-
-
 def _probe(source_id, seed, time_s, params=None, n_runs=3):
     registry = load_registry()
     kit = testing.make_context(n_runs=n_runs, seed=seed, duration_s=10.0, registry=registry)

@@ -17,6 +17,7 @@ from navbench.config import Field, check_value
 from navbench.errors import ConfigError
 from navbench.protocols import SensorData, Truth
 from navbench.rng import RunStreams
+from navbench.sampling import sample_indices
 
 #: Names and units of the five control inputs, in f_ctrl order.
 FCTRL_NAMES: tuple[str, ...] = ("delta_bc_rad", "delta_sc_rad", "delta_d_rad", "delta_r_rad", "n_radps")
@@ -46,7 +47,7 @@ class ActuatorSensor:
 
     def measure(self, truth: Truth, streams: RunStreams) -> SensorData:
         """``fctrl`` (N, T_s, 5) at ``time_s`` (T_s,) = 0, 1/rate_hz, … on the truth grid."""
-        idx = _sample_indices(truth.time_s, self.rate_hz, f"sensors.{self.name}.rate_hz")
+        idx = sample_indices(truth.time_s, self.rate_hz, f"sensors.{self.name}.rate_hz")
         fctrl_true = np.asarray(truth.fctrl, dtype=float)[idx]
         if fctrl_true.shape != (idx.size, len(FCTRL_NAMES)):
             raise ValueError(f"truth.fctrl must be (T, {len(FCTRL_NAMES)}), got {np.shape(truth.fctrl)}")
@@ -58,25 +59,6 @@ class ActuatorSensor:
             values={"fctrl": fctrl},
             valid=np.ones(fctrl.shape[:2], dtype=bool),
         )
-
-
-def _sample_indices(time_s, rate_hz: float, key: str, first_period: int = 0) -> np.ndarray:
-    """Truth-grid indices ``k · s`` for ``k >= first_period``, every ``s = truth rate / rate_hz`` truth steps.
-
-    An integer step (not ``round(t · rate)``) keeps every sample time bit-identical to a truth (and filter) time.
-    """
-    time_s = np.asarray(time_s, dtype=float)
-    if time_s.ndim != 1 or time_s.size < 2:
-        raise ValueError(f"truth.time_s must be a 1-D grid of at least 2 samples, got shape {time_s.shape}")
-    dt_s = (time_s[-1] - time_s[0]) / (time_s.size - 1)
-    # A uniform grid built as k·dt deviates from k·dt by rounding only (~1e-16 relative).
-    if np.max(np.abs(np.diff(time_s) - dt_s)) > 1e-9 * dt_s:
-        raise ValueError("truth.time_s must be a uniform grid")
-    step = 1.0 / (rate_hz * dt_s)
-    if abs(step - round(step)) > 1e-6 or round(step) < 1:
-        raise ConfigError(f"{key} = {rate_hz!r}: must divide the truth rate ({1.0 / dt_s:g} Hz) into a whole number "
-                          f"of truth steps")
-    return np.arange(first_period * round(step), time_s.size, round(step))
 
 
 __all__ = ["FCTRL_NAMES", "ActuatorSensor"]

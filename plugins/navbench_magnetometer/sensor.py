@@ -12,10 +12,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from navbench.config import Field, check_value
-from navbench.errors import ConfigError
+from navbench.config import Field, check_array, check_value
 from navbench.protocols import SensorData, Truth
 from navbench.rng import RunStreams
+from navbench.sampling import sample_indices
 from navbench.units import MICROGAUSS, NANOTESLA
 
 
@@ -35,7 +35,7 @@ class MagnetometerSensor:
         self.rate_hz = check_value(f"{prefix}.rate_hz", rate_hz, positive)
         noise_sd_ugauss = check_value(f"{prefix}.noise_sd_ugauss", noise_sd_ugauss, Field(float, 60.0, minimum=0.0))
         self.noise_sd_t = noise_sd_ugauss * MICROGAUSS  #: 1σ per axis, T
-        self.field_e_t = NANOTESLA * _check_array(f"{prefix}.field_e_nt", field_e_nt, (3,),
+        self.field_e_t = NANOTESLA * check_array(f"{prefix}.field_e_nt", field_e_nt, (3,),
                                                   "a list of 3 numbers (N, E, D)")  #: m_e (3,) T
 
     def measurement_covariance(self) -> np.ndarray:
@@ -44,7 +44,7 @@ class MagnetometerSensor:
 
     def measure(self, truth: Truth, streams: RunStreams) -> SensorData:
         """``mag_b`` (N, T_s, 3) tesla at ``time_s`` (T_s,) = 0, 1/rate_hz, … on the truth grid."""
-        idx = _sample_indices(truth.time_s, self.rate_hz, f"sensors.{self.name}.rate_hz")
+        idx = sample_indices(truth.time_s, self.rate_hz, f"sensors.{self.name}.rate_hz")
         # m_b = Rᵀ m_e: contract m_e with the columns' first index of mat_eb.
         field_b = np.einsum("tji,j->ti", np.asarray(truth.mat_eb, dtype=float)[idx], self.field_e_t)
         mag_b = streams.normal("magnetometer.noise", (idx.size, 3))
@@ -55,36 +55,6 @@ class MagnetometerSensor:
             values={"mag_b": mag_b},
             valid=np.ones(mag_b.shape[:2], dtype=bool),
         )
-
-
-def _check_array(key: str, value, shape: tuple[int, ...], allowed: str) -> np.ndarray:
-    """``value`` as a finite float array of ``shape``, or a ConfigError naming ``key``."""
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ConfigError(f"{key} = {value!r}: expected {allowed}") from None
-    if arr.shape != shape or not np.all(np.isfinite(arr)):
-        raise ConfigError(f"{key} = {value!r}: expected {allowed}")
-    return arr
-
-
-def _sample_indices(time_s, rate_hz: float, key: str, first_period: int = 0) -> np.ndarray:
-    """Truth-grid indices ``k · s`` for ``k >= first_period``, every ``s = truth rate / rate_hz`` truth steps.
-
-    An integer step (not ``round(t · rate)``) keeps every sample time bit-identical to a truth (and filter) time.
-    """
-    time_s = np.asarray(time_s, dtype=float)
-    if time_s.ndim != 1 or time_s.size < 2:
-        raise ValueError(f"truth.time_s must be a 1-D grid of at least 2 samples, got shape {time_s.shape}")
-    dt_s = (time_s[-1] - time_s[0]) / (time_s.size - 1)
-    # A uniform grid built as k·dt deviates from k·dt by rounding only (~1e-16 relative).
-    if np.max(np.abs(np.diff(time_s) - dt_s)) > 1e-9 * dt_s:
-        raise ValueError("truth.time_s must be a uniform grid")
-    step = 1.0 / (rate_hz * dt_s)
-    if abs(step - round(step)) > 1e-6 or round(step) < 1:
-        raise ConfigError(f"{key} = {rate_hz!r}: must divide the truth rate ({1.0 / dt_s:g} Hz) into a whole number "
-                          f"of truth steps")
-    return np.arange(first_period * round(step), time_s.size, round(step))
 
 
 __all__ = ["MagnetometerSensor"]

@@ -43,10 +43,11 @@ import math
 
 import numpy as np
 
-from navbench.config import Field, check_value
+from navbench.config import Field, check_array, check_value
 from navbench.errors import ConfigError
 from navbench.protocols import SensorData, Truth
 from navbench.rng import RunStreams
+from navbench.sampling import sample_indices
 from navbench.units import DEG
 from navbench_usbl import geometry
 
@@ -83,9 +84,9 @@ class UsblSensor:
         self.bearing_sd_rad = check_value(f"{prefix}.bearing_sd_deg", bearing_sd_deg, non_negative) * DEG
         self.noise_model = check_value(f"{prefix}.noise_model", noise_model, Field(str, "independent",
                                                                                    choices=NOISE_MODELS))
-        self.transponder_e = _check_array(f"{prefix}.transponder_e_m", transponder_e_m, (3,),
+        self.transponder_e = check_array(f"{prefix}.transponder_e_m", transponder_e_m, (3,),
                                           "a list of 3 numbers (N, E, D)")
-        receivers = _check_array(f"{prefix}.receivers_b_m", receivers_b_m, None,
+        receivers = check_array(f"{prefix}.receivers_b_m", receivers_b_m, None,
                                  "a list of at least 2 [x, y, z] receiver positions")
         if receivers.ndim != 2 or receivers.shape[0] < 2 or receivers.shape[1] != 3:
             raise ConfigError(f"{prefix}.receivers_b_m = {receivers_b_m!r}: expected a list of at least 2 [x, y, z] "
@@ -151,7 +152,7 @@ class UsblSensor:
     def measure(self, truth: Truth, streams: RunStreams) -> SensorData:
         """``range_m`` (N, T_s, M), ``rdoa_m`` (N, T_s, P), ``bearing_rad`` (N, T_s, 2) at t = 1, 2, … / rate_hz."""
         # The first fix arrives one period after t = 0 (t = 1, 2, … s at 1 Hz).
-        idx = _sample_indices(truth.time_s, self.rate_hz, f"sensors.{self.name}.rate_hz", first_period=1)
+        idx = sample_indices(truth.time_s, self.rate_hz, f"sensors.{self.name}.rate_hz", first_period=1)
         time_s = np.asarray(truth.time_s, dtype=float)[idx]
         pos_e = np.asarray(truth.pos_e, dtype=float)[idx]
         mat_eb = np.asarray(truth.mat_eb, dtype=float)[idx]
@@ -183,17 +184,6 @@ class UsblSensor:
         )
 
 
-def _check_array(key: str, value, shape: tuple[int, ...] | None, allowed: str) -> np.ndarray:
-    """``value`` as a finite float array (of ``shape`` unless None), or a ConfigError naming ``key``."""
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ConfigError(f"{key} = {value!r}: expected {allowed}") from None
-    if (shape is not None and arr.shape != shape) or not np.all(np.isfinite(arr)):
-        raise ConfigError(f"{key} = {value!r}: expected {allowed}")
-    return arr
-
-
 def _check_outages(key: str, value) -> tuple[tuple[float, float], ...]:
     """A list of ``[start_s, end_s]`` windows with finite ``start_s < end_s``."""
     allowed = "a list of [start_s, end_s] pairs with start_s < end_s"
@@ -204,25 +194,6 @@ def _check_outages(key: str, value) -> tuple[tuple[float, float], ...]:
     if windows.shape[0] != len(value) or not np.all(np.isfinite(windows)) or np.any(windows[:, 0] >= windows[:, 1]):
         raise ConfigError(f"{key} = {value!r}: expected {allowed}")
     return tuple((float(a), float(b)) for a, b in windows)
-
-
-def _sample_indices(time_s, rate_hz: float, key: str, first_period: int = 0) -> np.ndarray:
-    """Truth-grid indices ``k · s`` for ``k >= first_period``, every ``s = truth rate / rate_hz`` truth steps.
-
-    An integer step (not ``round(t · rate)``) keeps every sample time bit-identical to a truth (and filter) time.
-    """
-    time_s = np.asarray(time_s, dtype=float)
-    if time_s.ndim != 1 or time_s.size < 2:
-        raise ValueError(f"truth.time_s must be a 1-D grid of at least 2 samples, got shape {time_s.shape}")
-    dt_s = (time_s[-1] - time_s[0]) / (time_s.size - 1)
-    # A uniform grid built as k·dt deviates from k·dt by rounding only (~1e-16 relative).
-    if np.max(np.abs(np.diff(time_s) - dt_s)) > 1e-9 * dt_s:
-        raise ValueError("truth.time_s must be a uniform grid")
-    step = 1.0 / (rate_hz * dt_s)
-    if abs(step - round(step)) > 1e-6 or round(step) < 1:
-        raise ConfigError(f"{key} = {rate_hz!r}: must divide the truth rate ({1.0 / dt_s:g} Hz) into a whole number "
-                          f"of truth steps")
-    return np.arange(first_period * round(step), time_s.size, round(step))
 
 
 __all__ = ["NOISE_MODELS", "UsblSensor"]
