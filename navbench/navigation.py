@@ -21,6 +21,7 @@ import numpy as np
 
 from navbench import so3
 from navbench.ekf import ErrorStateEKF
+from navbench.errors import ConfigError
 from navbench.protocols import (
     BASE_ERROR_BLOCKS,
     ErrorLayout,
@@ -60,13 +61,13 @@ class BatchResult:
     attrs: dict[str, Any] = field(default_factory=dict)
 
 
-def measure_sensors(scenario: Scenario, truth: Truth, streams: RunStreams, registry) -> dict[str, SensorData]:
-    """Every sensor of the scenario, measured for the batch (noise from each run's own streams)."""
-    out = {}
-    for sensor_id, params in scenario.data["sensors"].items():
-        sensor = registry.create("sensor", sensor_id, **params)
-        out[sensor_id] = sensor.measure(truth, streams)
-    return out
+def measure_sensors(
+    scenario: Scenario, truth: Truth, streams: RunStreams, registry
+) -> tuple[dict[str, Any], dict[str, SensorData]]:
+    """Every sensor of the scenario (the models, and their data for the batch: noise from each run's own streams)."""
+    models = {sensor_id: registry.create("sensor", sensor_id, **params)
+              for sensor_id, params in scenario.data["sensors"].items()}
+    return models, {sensor_id: model.measure(truth, streams) for sensor_id, model in models.items()}
 
 
 def initial_nav_state(scenario: Scenario, truth: Truth, streams: RunStreams) -> tuple[NavState, np.ndarray]:
@@ -122,17 +123,15 @@ class NavigationSystem:
         self.n_steps = int(round(sc["duration_s"] * sc["filter_rate_hz"]))
         self.record_every = max(1, int(round(sc["filter_rate_hz"] / output_rate_hz)))
 
-        self.sensors = measure_sensors(scenario, truth, streams, registry)
-        imu = self.sensors.get("imu")
-        if imu is None:
-            raise ValueError("the scenario has no [sensors.imu] table: every strategy needs the IMU")
-        self.imu = imu
+        if "imu" not in scenario.data["sensors"]:
+            raise ConfigError("sensors.imu: missing; every strategy needs the IMU ([sensors.imu] table)")
+        sensor_models, self.sensors = measure_sensors(scenario, truth, streams, registry)
+        self.imu = self.sensors["imu"]
 
-        imu_spec = registry.create("sensor", "imu", **scenario.data["sensors"]["imu"])
         prop_params = dict(strategy.propagator.params)
         prop_params.setdefault("imu_rate_hz", sc["imu_rate_hz"])
         prop_params.setdefault("update_rate_hz", sc["filter_rate_hz"])
-        noise = imu_spec.noise  # the filter's noise model is matched to the simulated IMU unless overridden
+        noise = sensor_models["imu"].noise  # the filter's noise model is matched to the simulated IMU unless overridden
         dt_imu = 1.0 / sc["imu_rate_hz"]
         prop_params.setdefault("acc_noise_psd", noise.acc_noise_psd(dt_imu))
         prop_params.setdefault("gyro_noise_psd", noise.gyro_noise_psd(dt_imu))
@@ -160,8 +159,8 @@ class NavigationSystem:
         self.ekf = ErrorStateEKF(self.layout, P0)
 
     # ---------------------------------------------------------------------------------------------------------------
-    def _true_error(self, k: int, i_imu: int) -> dict[str, np.ndarray]:
-        """Estimate − truth at filter step k (IMU sample index i_imu), per error block."""
+    def _true_error(self, i_imu: int) -> dict[str, np.ndarray]:
+        """Estimate − truth at IMU sample index ``i_imu`` (a filter step's end), per error block."""
         truth, nav = self.truth, self.nav
         err = {
             "pos": nav.pos_e - truth.pos_e[i_imu],
@@ -191,7 +190,7 @@ class NavigationSystem:
 
         def record(j: int, k: int) -> None:
             i_imu = k * self.steps_per_update
-            err = self._true_error(k, i_imu)
+            err = self._true_error(i_imu)
             arrays["pos_err"][:, j] = err["pos"]
             arrays["vel_err"][:, j] = err["vel"]
             arrays["att_err"][:, j] = err["att"]

@@ -117,10 +117,13 @@ class VehicleDynamicsAiding:
         self.cross_covariance = bool(cross_covariance)
         plant_id = plant or setup.scenario["truth"]["plant"]
         self.plant = setup.registry.create("plant", plant_id, perturbation=level, streams=setup.streams)
-        imu = setup.registry.create("sensor", "imu", **setup.scenario["sensors"]["imu"])
-        dt_imu = 1.0 / setup.scenario["scenario"]["imu_rate_hz"]
-        self.q_acc = imu.noise.acc_noise_psd(dt_imu)  # (m/s²)²·s = σ² dt_h
-        self.q_gyro = imu.noise.gyro_noise_psd(dt_imu)
+        # M and R use the white-noise PSDs the filter's INS model uses ((m/s²)²·s, (rad/s)²·s = σ² dt_h), so that the
+        # cross-covariance is consistent with the Qd of the prediction it pairs with.
+        psd = setup.propagator.psd
+        self.q_acc, self.q_gyro = float(psd["acc_noise"][0]), float(psd["gyro_noise"][0])
+        if not (np.allclose(psd["acc_noise"], self.q_acc) and np.allclose(psd["gyro_noise"], self.q_gyro)):
+            raise ConfigError("aiding vehicle_dynamics assumes the same IMU noise PSD on the three axes; got "
+                              f"acc {list(psd['acc_noise'])}, gyro {list(psd['gyro_noise'])}")
         self.gravity_e = np.asarray(setup.propagator.gravity_e, dtype=float)
         self.dt = 1.0 / setup.scenario["scenario"]["filter_rate_hz"]
         self.omega_model_psd = omega_model_psd
