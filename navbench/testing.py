@@ -369,39 +369,58 @@ class Probe:
         return result, err
 
     def jacobian(self, block: str, step: float | None = None) -> np.ndarray:
-        """Central-difference ``∂z/∂δx_block`` (N, m, size) at step k (NaN rows where a trial is invalid)."""
-        kit, n = self.kit, self.kit.n_runs
-        m = self.result.z.shape[1]
-        size = dict(self.layout.blocks)[block]
+        """Central-difference ``∂z/∂δx_block`` (N, m, size) at step k (NaN rows where a trial is invalid).
+
+        Extra blocks are perturbed through the source's own ``correct`` one step earlier, so the step's propagation
+        may carry a perturbation of one extra block into another (the current into ω̂): the Jacobian is solved
+        jointly over all extra blocks, ``ΔZ = J ΔE`` with ``ΔE`` read back from ``error_against_truth``, and the
+        columns of ``block`` are returned.
+        """
+        kit = self.kit
         base = block in dict(BASE_ERROR_BLOCKS)
-        step = (FD_STEPS[block] if base else EXTRA_FD_STEP) if step is None else step
-        nav0 = kit.nav_at(self.k)
-        imu0 = kit.imu_at(self.k, nav0)
-        dz = np.empty((n, m, size))
-        de = np.empty((n, size, size))
-        for j in range(size):
-            delta = np.zeros((n, size))
-            delta[:, j] = step
-            sides = []
-            for sign in (1.0, -1.0):
-                if base:
-                    res, err = self.evaluate(*perturb_state(nav0, imu0, block, sign * delta))
-                else:
-                    res, err = self.evaluate(extra_delta={block: sign * delta})
-                if res is None:
-                    raise AssertionError(f"step {self.k}: residual() returned None after a perturbation of "
-                                         f"{block!r} by {sign * step:g} (it had a result before)")
-                z = np.where(res.valid[:, None], res.z, np.nan)
-                sides.append((z, err[block] if not base else sign * delta))
-            dz[:, :, j] = 0.5 * (sides[0][0] - sides[1][0])
-            de[:, :, j] = 0.5 * (sides[0][1] - sides[1][1])
         if base:
-            return dz / step
+            step = FD_STEPS[block] if step is None else step
+            nav0 = kit.nav_at(self.k)
+            imu0 = kit.imu_at(self.k, nav0)
+            size = dict(self.layout.blocks)[block]
+            return np.stack([self._difference(lambda d: self.evaluate(*perturb_state(nav0, imu0, block, d))[0],
+                                              size, j, step)[0] for j in range(size)], axis=2) / step
+        step = EXTRA_FD_STEP if step is None else step
+        extras = [(name, size) for name, size in self.layout.blocks if name not in dict(BASE_ERROR_BLOCKS)]
+        columns, dz, de = {}, [], []
+        for name, size in extras:
+            columns[name] = slice(len(dz), len(dz) + size)
+            for j in range(size):
+                z_diff, e_diff = self._difference(lambda d, name=name: self.evaluate(extra_delta={name: d}),
+                                                  size, j, step, extras)
+                dz.append(z_diff)
+                de.append(e_diff)
+        dz, de = np.stack(dz, axis=2), np.stack(de, axis=2)  # (N, m, E), (N, E, E)
         try:  # ΔZ = J ΔE  →  J = ΔZ ΔE⁻¹ (ΔE ≈ Φ step: how the step's own propagation carried the perturbation)
-            return np.linalg.solve(np.swapaxes(de, 1, 2), np.swapaxes(dz, 1, 2)).swapaxes(1, 2)
+            jac = np.linalg.solve(np.swapaxes(de, 1, 2), np.swapaxes(dz, 1, 2)).swapaxes(1, 2)
         except np.linalg.LinAlgError:
             raise AssertionError(f"perturbing extra block {block!r} through correct() did not move "
                                  "error_against_truth() independently in every component") from None
+        return jac[:, :, columns[block]]
+
+    def _difference(self, evaluate, size: int, j: int, step: float, extras=None):
+        """Half the difference of the residual (and, for extra blocks, of every extra error) at ±step on column j."""
+        n = self.kit.n_runs
+        sides = []
+        for sign in (1.0, -1.0):
+            delta = np.zeros((n, size))
+            delta[:, j] = sign * step
+            out = evaluate(delta)
+            res, err = out if extras is not None else (out, None)
+            if res is None:
+                raise AssertionError(f"step {self.k}: residual() returned None after a perturbation by "
+                                     f"{sign * step:g} (it had a result before)")
+            z = np.where(res.valid[:, None], res.z, np.nan)
+            e = np.concatenate([err[name] for name, _ in extras], axis=1) if extras is not None else None
+            sides.append((z, e))
+        z_diff = 0.5 * (sides[0][0] - sides[1][0])
+        e_diff = 0.5 * (sides[0][1] - sides[1][1]) if extras is not None else None
+        return z_diff, e_diff
 
 
 def probe(factory: Callable[..., Any], kit: KitContext, params: Mapping[str, Any] | None = None,

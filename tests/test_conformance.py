@@ -160,3 +160,9 @@ def test_short_scenario_drops_windows_past_its_end(kit):
     assert kit.scenario.duration_s == 10.0
     assert kit.scenario.data["sensors"]["usbl"]["outages_s"] == []  # the paper's outages start at 90 s
     assert kit.truth.time_s[-1] == pytest.approx(10.0)
+
+
+@pytest.mark.parametrize("check", testing.all_checks(), ids=lambda c: c.__name__)
+def test_vehicle_dynamics_with_current_estimation_conforms(kit, check):
+    """The VD source with its optional water-current block passes every check (Jacobians of the new block too)."""
+    check(REGISTRY.get("aiding", "vehicle_dynamics").obj, kit, {"level": 1, "estimate_current": True})

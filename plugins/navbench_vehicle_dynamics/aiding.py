@@ -87,10 +87,20 @@ def plant_jacobians(plant, vel_b, omega_b, mat_eb, fctrl):
     return f_v, f_w, jac
 
 
-class VehicleDynamicsAiding:
-    """Embedded VD aiding: extra state ω̂, residuals z_ω (3 rows) and z_v (3 rows) at every filter step."""
+#: Horizontal current (north, east) into e: ``c_e = E c``.
+_E_HORIZONTAL = np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])
 
-    extra_states: tuple[tuple[str, int], ...] = (("omega", 3),)
+
+class VehicleDynamicsAiding:
+    """Embedded VD aiding: extra state ω̂ (and optionally the water current), residuals z_ω and z_v every step.
+
+    With ``estimate_current = true`` (beyond the paper: its §VI future work) the source also owns the block
+    ``current`` (2): the horizontal water current ĉ in e (north, east, m/s), a random walk of PSD
+    ``current_walk_psd``. The model then sees the water-relative velocity ``v̂_r = R̂ᵀ(v̂ − E ĉ)`` (eq. 21), and every
+    ``v̂_b`` of the linearisation above becomes ``v̂_r`` — for an irrotational, slowly varying current the
+    accelerometer relation keeps its form in water-relative terms: ``a_r = v̇_r + ω × v_r − Rᵀg − δb_a + n_a`` — with
+    the extra Jacobian columns ``∂z_v/∂δc = −(A_vv + [ω̄_r×]) R̂ᵀE`` and ``∂δω̇/∂δc = −A_ωv R̂ᵀE``.
+    """
 
     def __init__(
         self,
@@ -102,12 +112,16 @@ class VehicleDynamicsAiding:
         accel_model_sd_mps2: float = 1.0,
         initial_omega_sd_dps: float = 1.0,
         cross_covariance: bool = True,
+        estimate_current: bool = False,
+        current_sd_mps: float = 0.2,
+        current_walk_psd: float = 1e-5,
         name: str = "vehicle_dynamics",
     ):
         if level < 0:
             raise ConfigError(f"aiding.vehicle_dynamics.level = {level!r}: must be >= 0 (0, 1, 2, 3 or a relative 1σ)")
         for key, value in (("omega_model_psd", omega_model_psd), ("accel_model_sd_mps2", accel_model_sd_mps2),
-                           ("initial_omega_sd_dps", initial_omega_sd_dps)):
+                           ("initial_omega_sd_dps", initial_omega_sd_dps), ("current_sd_mps", current_sd_mps),
+                           ("current_walk_psd", current_walk_psd)):
             if not value >= 0:
                 raise ConfigError(f"aiding.vehicle_dynamics.{key} = {value!r}: must be >= 0")
         if actuators not in setup.scenario["sensors"]:
@@ -115,6 +129,10 @@ class VehicleDynamicsAiding:
         self.name = name
         self.actuators = actuators
         self.cross_covariance = bool(cross_covariance)
+        self.estimate_current = bool(estimate_current)
+        self.extra_states = (("omega", 3), ("current", 2)) if self.estimate_current else (("omega", 3),)
+        self.current_var = current_sd_mps**2
+        self.current_walk_psd = current_walk_psd
         plant_id = plant or setup.scenario["truth"]["plant"]
         self.plant = setup.registry.create("plant", plant_id, perturbation=level, streams=setup.streams)
         # M and R use the white-noise PSDs the filter's INS model uses ((m/s²)²·s, (rad/s)²·s = σ² dt_h), so that the
@@ -130,7 +148,8 @@ class VehicleDynamicsAiding:
         self.accel_model_var = accel_model_sd_mps2**2
         self.initial_omega_var = (initial_omega_sd_dps * np.pi / 180.0) ** 2
         n = setup.n_runs
-        self.omega_b = np.zeros((n, 3))  # ω̂, set from the first gyro step in initial_covariance's caller order
+        self.omega_b = np.zeros((n, 3))  # ω̂
+        self.current_e = np.zeros((n, 3))  # E ĉ (stays zero unless the current is estimated)
         self.vel_vd_b = None  # VD-only integrated linear velocity (diagnostic, Fig. 7)
         self._point = None  # (vel_b, mat_eb, fctrl) of the last a-posteriori estimate, the RK4 start point
         self._jac = None
@@ -142,10 +161,17 @@ class VehicleDynamicsAiding:
     def initial_covariance(self, nav: NavState) -> dict[tuple[str, str], np.ndarray]:
         """ω̂(0) = 0 (the mission starts in steady forward motion); δω(0) = −ω(0) has the 1σ ``initial_omega_sd_dps``."""
         n = nav.n_runs
-        vel_b = np.einsum("nji,nj->ni", nav.mat_eb, nav.vel_e)
-        self.vel_vd_b = vel_b.copy()
-        self._point = (vel_b, nav.mat_eb.copy())
-        return {("omega", "omega"): np.broadcast_to(self.initial_omega_var * np.eye(3), (n, 3, 3)).copy()}
+        vel_r = self._vel_rel_b(nav)
+        self.vel_vd_b = vel_r.copy()
+        self._point = (vel_r, nav.mat_eb.copy(), nav.vel_e - self.current_e)
+        cov = {("omega", "omega"): np.broadcast_to(self.initial_omega_var * np.eye(3), (n, 3, 3)).copy()}
+        if self.estimate_current:  # ĉ(0) = 0 with 1σ current_sd_mps per horizontal axis
+            cov[("current", "current")] = np.broadcast_to(self.current_var * np.eye(2), (n, 2, 2)).copy()
+        return cov
+
+    def _vel_rel_b(self, nav: NavState) -> np.ndarray:
+        """``v̂_r = R̂ᵀ(v̂_e − E ĉ)`` (N, 3): the water-relative body velocity the model sees (v̂_b without current)."""
+        return np.einsum("nji,nj->ni", nav.mat_eb, nav.vel_e - self.current_e)
 
     def _fctrl(self, ctx: StepContext) -> np.ndarray:
         """The measured f_ctrl at this step; a missing or non-finite sample holds the run's last good one."""
@@ -164,11 +190,11 @@ class VehicleDynamicsAiding:
 
     # -- time loop -----------------------------------------------------------------------------------------------------
     def propagate(self, ctx: StepContext) -> ErrorModel:
-        vel_b0, mat0 = self._point
+        vel_b0, mat0, rows_vel_e = self._point  # water-relative body velocity, attitude, v̂_e − Eĉ (a posteriori)
         fctrl = self._fctrl(ctx)
         if self._jac is None:  # first step: linearise at the start point
             self._f_v, _, self._jac = plant_jacobians(self.plant, vel_b0, self.omega_b, mat0, fctrl)
-        jac, rows_mat, rows_vel_e = self._jac, mat0, np.einsum("nij,nj->ni", mat0, vel_b0)
+        jac, rows_mat = self._jac, mat0
         # RK4 of the perturbed model over the step: ω̂ (used by the filter) and the VD-only velocity (diagnostic).
         self.omega_b, self.vel_vd_b = self._rk4(self.omega_b, self.vel_vd_b, vel_b0, mat0, fctrl)
         mat_be = np.swapaxes(rows_mat, 1, 2)
@@ -178,10 +204,15 @@ class VehicleDynamicsAiding:
             ("omega", "att"): jac["wv"] @ mat_be @ so3.skew(rows_vel_e) + jac["wR"],
         }
         G = {("omega", "vd_omega_model"): np.eye(3)}
+        psd = {"vd_omega_model": np.full(3, self.omega_model_psd)}
+        if self.estimate_current:
+            F[("omega", "current")] = -jac["wv"] @ mat_be @ _E_HORIZONTAL
+            G[("current", "current_walk")] = np.eye(2)
+            psd["current_walk"] = np.full(2, self.current_walk_psd)
         # Linearise at the new a-priori estimate, for this step's residual and next step's F rows.
-        vel_b = np.einsum("nji,nj->ni", ctx.nav.mat_eb, ctx.nav.vel_e)
-        self._f_v, self._f_w, self._jac = plant_jacobians(self.plant, vel_b, self.omega_b, ctx.nav.mat_eb, fctrl)
-        return ErrorModel(F=F, G=G, psd={"vd_omega_model": np.full(3, self.omega_model_psd)})
+        vel_r = self._vel_rel_b(ctx.nav)
+        self._f_v, self._f_w, self._jac = plant_jacobians(self.plant, vel_r, self.omega_b, ctx.nav.mat_eb, fctrl)
+        return ErrorModel(F=F, G=G, psd=psd)
 
     def _rk4(self, omega, vel_vd, vel_b, mat, fctrl):
         """RK4 over one filter step: ω̇ = f_ω(ω, v̂_b, R̂, u) with v̂_b, R̂, u held; the VD velocity integrates f_v too.
@@ -205,10 +236,11 @@ class VehicleDynamicsAiding:
         nav, imu, jac = ctx.nav, ctx.imu, self._jac
         n = nav.n_runs
         mat_be = np.swapaxes(nav.mat_eb, 1, 2)
-        vel_b = np.einsum("nij,nj->ni", mat_be, nav.vel_e)
+        vel_rel_e = nav.vel_e - self.current_e  # v̂_e − Eĉ (= v̂_e unless the current is estimated)
+        vel_b = np.einsum("nij,nj->ni", mat_be, vel_rel_e)  # v̂_r
         omega_r = imu.omega_b
         gravity_b = np.einsum("nij,j->ni", mat_be, self.gravity_e)
-        vel_dot_b = imu.specific_force_b - np.cross(omega_r, vel_b) + gravity_b  # accelerometer-derived v̂̇_b
+        vel_dot_b = imu.specific_force_b - np.cross(omega_r, vel_b) + gravity_b  # accelerometer-derived v̂̇_r
         z = np.concatenate([omega_r - self.omega_b, self._f_v - vel_dot_b], axis=1)
 
         a_vv_w = jac["vv"] + so3.skew(omega_r)
@@ -218,12 +250,14 @@ class VehicleDynamicsAiding:
         H = {
             "vel": np.concatenate([zeros, a_vv_w @ mat_be], axis=1),
             "att": np.concatenate(
-                [zeros, a_vv_w @ mat_be @ so3.skew(nav.vel_e) + jac["vR"] - mat_be @ so3.skew(self.gravity_e)], axis=1
+                [zeros, a_vv_w @ mat_be @ so3.skew(vel_rel_e) + jac["vR"] - mat_be @ so3.skew(self.gravity_e)], axis=1
             ),
             "bias_acc": np.concatenate([zeros, eye], axis=1),
             "bias_gyro": np.concatenate([-eye, skew_vel_b], axis=1),
             "omega": np.concatenate([-eye, jac["vw"]], axis=1),
         }
+        if self.estimate_current:
+            H["current"] = np.concatenate([np.zeros((n, 3, 2)), -a_vv_w @ mat_be @ _E_HORIZONTAL], axis=1)
         s_a, s_g = self.q_acc / self.dt, self.q_gyro / self.dt  # variances of the step means n̄_a, n̄_ω
         R = np.zeros((n, 6, 6))
         R[:, :3, :3] = s_g * np.eye(3)
@@ -242,12 +276,16 @@ class VehicleDynamicsAiding:
 
     def correct(self, dx: dict[str, np.ndarray], ctx: StepContext) -> None:
         self.omega_b = self.omega_b - dx["omega"]
-        vel_b = np.einsum("nji,nj->ni", ctx.nav.mat_eb, ctx.nav.vel_e)
-        self._point = (vel_b, ctx.nav.mat_eb.copy())
+        if self.estimate_current:
+            self.current_e = self.current_e - dx["current"] @ _E_HORIZONTAL.T
+        self._point = (self._vel_rel_b(ctx.nav), ctx.nav.mat_eb.copy(), ctx.nav.vel_e - self.current_e)
 
     # -- outputs -------------------------------------------------------------------------------------------------------
     def error_against_truth(self, truth: Truth, index: int) -> dict[str, np.ndarray]:
-        return {"omega": self.omega_b - truth.omega_b[index]}
+        err = {"omega": self.omega_b - truth.omega_b[index]}
+        if self.estimate_current:
+            err["current"] = self.current_e[:, :2] - truth.current_e[index, :2]
+        return err
 
     def diagnostics(self, truth: Truth, index: int) -> dict[str, np.ndarray]:
         """The VD model's own errors (paper Figs. 7–9), b frame: integrated velocity, acceleration, angular rate."""
