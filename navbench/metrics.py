@@ -97,3 +97,94 @@ def run_summary(ds, outages_s: list[list[float]], settle_s: float = 30.0):
     for k, name in enumerate(("roll", "pitch", "yaw")):
         table[f"{name}_rms_deg"] = run_rms(euler[:, :, k], time_s, settle_s) * RAD_TO_DEG
     return pd.DataFrame(table)
+
+
+# -- report statistics (navbench report) -----------------------------------------------------------------------------
+
+def pooled_rms(per_run_rms: np.ndarray) -> float:
+    """RMS over all runs and samples from per-run RMS values (N,) → float: ``sqrt(mean(r²))``.
+
+    Every run of a cell has the same time grid, so this is exactly the RMS of all (run, time) samples pooled; NaN
+    runs (none expected) are left out.
+    """
+    r = np.asarray(per_run_rms, dtype=float)
+    return float(np.sqrt(np.nanmean(r**2)))
+
+
+def window_change(err: np.ndarray, time_s: np.ndarray, window_s: tuple[float, float]) -> np.ndarray:
+    """Per-run change of an error over a window, ``err(t1) − err(t0)`` at the samples nearest the window ends.
+
+    (N, T, k) → (N, k) (or (N, T) → (N,)). Unlike :func:`outage_drift` (growth of the horizontal *norm*), this is
+    the drift vector, so the y (east) drift of the paper's second outage is ``window_change(...)[:, 1]``.
+    """
+    i0 = int(np.argmin(np.abs(time_s - window_s[0])))
+    i1 = int(np.argmin(np.abs(time_s - window_s[1])))
+    return err[:, i1].astype(float) - err[:, i0].astype(float)
+
+
+def chi2_average_bounds(total_dof, n_terms, probability: float = 0.95) -> tuple[np.ndarray, np.ndarray]:
+    """Two-sided bounds of the average of ``n_terms`` independent chi-square terms of ``total_dof`` dof in all.
+
+    ``Σ NIS ~ χ²(Σ dof)``, so the average lies in ``χ²_{Σdof}(α/2)/n … χ²_{Σdof}(1−α/2)/n`` with probability
+    ``probability``. Broadcasts over arrays (one band per time sample); NaN where ``n_terms`` or ``total_dof`` is 0.
+    With ``total_dof = N·n`` and ``n_terms = N`` this is :func:`nees_bounds`.
+    """
+    total = np.asarray(total_dof, dtype=float)
+    n = np.asarray(n_terms, dtype=float)
+    alpha = 1.0 - probability
+    ok = (total > 0) & (n > 0)
+    safe_total, safe_n = np.where(ok, total, 1.0), np.where(ok, n, 1.0)
+    lo = np.where(ok, chi2.ppf(alpha / 2, safe_total) / safe_n, np.nan)
+    hi = np.where(ok, chi2.ppf(1 - alpha / 2, safe_total) / safe_n, np.nan)
+    return lo, hi
+
+
+def run_average_nis(nis: np.ndarray, dof: np.ndarray, exclude: np.ndarray | None = None,
+                    probability: float = 0.95) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Run-averaged NIS of one aiding source and its chi-square band at each time. (N, T), (N, T) → 3 × (T,).
+
+    Only runs that updated at a sample count there (``dof > 0``; runs flagged in ``exclude`` (N,) are left out);
+    samples where no run updated are NaN. Returns ``(average, lower, upper)``.
+    """
+    nis = np.asarray(nis, dtype=float)
+    dof = np.asarray(dof, dtype=float)
+    if exclude is not None:
+        nis, dof = nis[~exclude], dof[~exclude]
+    used = (dof > 0) & np.isfinite(nis)
+    n_used = used.sum(axis=0)
+    total = np.where(used, nis, 0.0).sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        average = np.where(n_used > 0, total / np.maximum(n_used, 1), np.nan)
+    lo, hi = chi2_average_bounds(np.where(used, dof, 0.0).sum(axis=0), n_used, probability)
+    return average, lo, hi
+
+
+def fraction_within_band(average: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> float:
+    """Fraction of the samples where ``average`` and its band are finite that lie inside ``[lower, upper]``."""
+    average, lower, upper = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in (average, lower, upper)))
+    finite = np.isfinite(average) & np.isfinite(lower) & np.isfinite(upper)
+    if not np.any(finite):
+        return float("nan")
+    return float(np.mean((average[finite] >= lower[finite]) & (average[finite] <= upper[finite])))
+
+
+def paired_rms_ratio(a: np.ndarray, b: np.ndarray, probability: float = 0.95, n_boot: int = 4000,
+                     seed: int = 0) -> tuple[float, float, float]:
+    """``pooled_rms(a) / pooled_rms(b)`` of per-run RMS values on the same draws, with a paired bootstrap interval.
+
+    a, b: (N,) per-run RMS of two strategies, run i of both on the same noise draws. The interval resamples run
+    indices (the same ones for a and b, which keeps the pairing) ``n_boot`` times and takes the percentile interval
+    of the ratio; ``seed`` fixes it, so a report is reproducible. NaN bounds for fewer than 2 runs.
+    """
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    keep = np.isfinite(a) & np.isfinite(b)
+    a, b = a[keep], b[keep]
+    ratio = pooled_rms(a) / pooled_rms(b)
+    if a.size < 2:
+        return ratio, float("nan"), float("nan")
+    idx = np.random.default_rng(seed).integers(0, a.size, size=(n_boot, a.size))
+    boot = np.sqrt(np.mean(a[idx] ** 2, axis=1) / np.mean(b[idx] ** 2, axis=1))
+    alpha = 1.0 - probability
+    lo, hi = np.quantile(boot, [alpha / 2, 1 - alpha / 2])
+    return ratio, float(lo), float(hi)

@@ -1,0 +1,45 @@
+"""``navbench report RESULTS_DIR [--out DIR]``: the comparison report of a result store (HTML, Markdown, CSV)."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    parser = subparsers.add_parser(
+        "report", help="write the comparison report of a result store (index.html, summary.md, CSV tables)",
+        description="Read a result store written by 'navbench matrix' and write a self-contained index.html "
+                    "(the paper's figures, its headline numbers next to navbench's, paired comparisons, NEES/NIS "
+                    "consistency, compute cost, provenance), summary.md, CSV tables (headline.csv, paired.csv, "
+                    "cells.csv, consistency.csv, cost.csv, sessions.csv), provenance.json and figures/*.png.",
+    )
+    parser.add_argument("results_dir", metavar="RESULTS_DIR", help="result store directory (has manifest.json)")
+    parser.add_argument("--out", default=None, help="report directory (default: RESULTS_DIR/report)")
+    parser.add_argument("--baseline", default="unaided",
+                        help="strategy the others are compared with (default: unaided, the paper's baseline)")
+    parser.add_argument("--no-mission", action="store_true",
+                        help="skip the mission figure (Fig. 3), which needs the scenario's truth")
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from navbench.commands import load_registry
+    from navbench.report import build_report
+
+    registry = None if args.no_mission else load_registry(args)
+    report = build_report(Path(args.results_dir), args.out, registry=registry, baseline=args.baseline,
+                          mission=not args.no_mission)
+    headline = report.headline
+    stated = headline[headline["paper"].notna()] if len(headline) else headline
+    print(f"report of {args.results_dir}: {len(report.cells)} cell(s), {len(report.figures)} figure(s); "
+          f"{report.n_differs} of {len(stated)} paper numbers differ by more than 30 %")
+    for row in stated.itertuples(index=False):
+        flag = "DIFFERS" if row.differs else "ok     "
+        print(f"  {flag} {row.metric:<34} {row.cell:<14} navbench {row.navbench:9.4g}  paper {row.paper:9.4g}")
+    for note in report.notes:
+        print(f"note: {note}")
+    print(f"wrote {report.out_dir / 'index.html'}, {report.out_dir / 'summary.md'} and "
+          f"{len(report.files) - 2} table/provenance file(s) in {report.out_dir}")
+    return 0

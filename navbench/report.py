@@ -1,0 +1,955 @@
+"""Comparison reports of a result store (``navbench report RESULTS_DIR``): figures, tables, provenance.
+
+:func:`build_report` reads a store written by ``navbench matrix`` (``docs/results.md``) and writes, into one folder::
+
+    index.html        self-contained page: every figure embedded as base64 PNG, no script, no network
+    summary.md        the same tables in Markdown, figures linked from figures/
+    headline.csv      the paper's headline numbers next to navbench's: metric, strategy, navbench, paper, ...
+    paired.csv        per-run differences cell − baseline on identical noise draws, mean and 95 % t-interval
+    cells.csv         per-cell pooled metrics (RMS, drifts, divergences, gated residuals)
+    consistency.csv   fraction of time the run-averaged NEES / NIS lie in their chi-square band
+    cost.csv          compute time per cell, per run and per run-step; sessions.csv: wall time, executor
+    provenance.json   config hash, seed, runs, plugins with versions, git commit, command lines
+    figures/*.png     paper Figs. 3–9, NEES, NIS
+
+Each cell is loaded, reduced over runs (:func:`summarize_cell`) and released before the next is read, so a
+300-run matrix needs one cell's dataset in memory at a time. Definitions of every number are in
+``docs/report.md``; the paper's numbers, with the sentence each comes from, are in :data:`PAPER_CLAIMS`.
+"""
+
+from __future__ import annotations
+
+import base64
+import datetime as _dt
+import html
+import json
+import math
+import shlex
+import sys
+import warnings
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from navbench import metrics
+from navbench.errors import ConfigError
+from navbench.store import list_cells, open_cell, read_manifest, read_runs
+
+#: Relative difference from the paper above which a number is flagged "differs" (issue 6).
+DIFFERS_THRESHOLD = 0.30
+#: Strategy the VD cells are compared with (the paper's "VD unaided" filter).
+DEFAULT_BASELINE = "unaided"
+#: Confidence of every interval and chi-square band in the report.
+PROBABILITY = 0.95
+#: Aiding-source id of the embedded vehicle dynamics (its ``level`` parameter picks the paper's numbers).
+VD_SOURCE = "vehicle_dynamics"
+
+
+@dataclass(frozen=True)
+class PaperClaim:
+    """One number (or statement) of the paper: value per VD level (None: the baseline), the sentence, where."""
+
+    values: Mapping[int | None, float]
+    says: str
+    where: str
+
+
+#: The paper's headline results (Morgado et al. 2014, §V-C "Results Discussion" and §VI "Conclusion").
+PAPER_CLAIMS: Mapping[str, PaperClaim] = {
+    "position RMS ratio unaided/VD": PaperClaim(
+        {1: 2.5, 2: 2.5, 3: 1.5},
+        "position estimation error is 2.5 times lower than in the VD unaided case (3 % and 10 %); around 1.5 "
+        "times lower (30 %)", "§VI"),
+    "roll RMS ratio unaided/VD": PaperClaim({1: 5.0, 2: 5.0, 3: 5.0}, "around 5 times smaller in yaw and roll",
+                                            "§V-C, Fig. 6"),
+    "pitch RMS ratio unaided/VD": PaperClaim({1: 2.0, 2: 2.0, 3: 2.0}, "a twofold reduction is obtained in pitch",
+                                             "§V-C, Fig. 6"),
+    "yaw RMS ratio unaided/VD": PaperClaim({1: 5.0, 2: 5.0, 3: 5.0}, "around 5 times smaller in yaw and roll",
+                                           "§V-C, Fig. 6"),
+    "yaw RMS": PaperClaim({1: 0.04, 2: 0.04, 3: 0.04}, "accuracies in the order of 0.04 deg (VD aiding)",
+                          "§V-C, Fig. 6"),
+    "roll/pitch RMS ratio": PaperClaim({None: 25.0}, "the VD unaided pitch error is approximately 25 times lower "
+                                                     "than in roll", "§V-C, Fig. 6"),
+    "outage 1 horizontal drift": PaperClaim(
+        {}, "no number; levels 1–2: no noticeable drift, level 3: 9 times lower than unaided", "§V-C, Fig. 4"),
+    "outage 1 drift ratio unaided/VD": PaperClaim(
+        {3: 9.0}, "only noticeable drift for Level 3, nonetheless 9 times smaller than the VD unaided case "
+                  "(levels 1–2: no noticeable drift, no ratio given)", "§V-C, §VI"),
+    "outage 2 y drift": PaperClaim(
+        {None: 17.62, 1: 2.0, 2: 2.0, 3: 2.0}, "all three perturbed models exhibit a similar drift in y position of "
+                                               "approximately 2 m … the 17.62 m drift of the VD unaided filter",
+        "§V-C, Fig. 4"),
+    "outage 2 y drift ratio unaided/VD": PaperClaim(
+        {1: 9.0, 2: 9.0, 3: 9.0}, "position error drift … in line with the integration of the underwater current "
+                                  "but still nine times less than in the VD unaided case", "§VI"),
+    "diverged runs": PaperClaim({None: 0.0, 1: 0.0, 2: 0.0, 3: 0.0},
+                                "the filter did not diverge in any of the Monte Carlo runs (300 per filter)", "§V-C"),
+}
+
+
+# -- one cell, reduced over runs -------------------------------------------------------------------------------------
+
+@dataclass
+class CellSummary:
+    """What the report needs of one cell, reduced over its runs (diverged runs left out of every curve).
+
+    rms: variable → (T, 3) RMS over runs, SI (``pos_err`` m, ``vel_err`` m/s, ``euler_err`` rad, ``vd_*`` b frame) ·
+    nees (T,) run-averaged, with the band of ``nees_dof`` states over ``n_used`` runs · nis: source → (average,
+    lower, upper), each (T,), NaN where no run updated · per_run: one row per run, the drift columns of
+    :func:`window_drifts` · consistency: statistic → {"all", "after_settle"} fraction of samples in the band.
+    """
+
+    id: str
+    strategy: str
+    level: int | None
+    is_vd: bool
+    n_runs: int
+    n_diverged: int
+    time_s: np.ndarray
+    rms: dict[str, np.ndarray]
+    nees: np.ndarray
+    nees_dof: int
+    nees_band: tuple[float, float]
+    nis: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]
+    nis_dof: dict[str, int]
+    gated: dict[str, int]
+    per_run: Any  # pandas.DataFrame
+    consistency: dict[str, dict[str, float]] = field(default_factory=dict)
+
+    @property
+    def n_used(self) -> int:
+        return self.n_runs - self.n_diverged
+
+    @property
+    def label(self) -> str:
+        return self.id
+
+
+def strategy_level(strategy_config: Mapping[str, Any]) -> int | None:
+    """The VD perturbation level of a strategy (its ``vehicle_dynamics`` aiding's ``level``), or None."""
+    for aiding in strategy_config.get("aiding", []):
+        if aiding.get("id") == VD_SOURCE:
+            level = aiding.get("level")
+            return int(level) if level is not None else None
+    return None
+
+
+def window_drifts(pos_err: np.ndarray, time_s: np.ndarray, outages_s: Sequence[Sequence[float]]):
+    """Per-run drift over each outage window i (1-based): a DataFrame with, per window,
+
+    ``drift_ne_outage<i>_m`` = |Δδp_NE| (horizontal drift vector's length) and ``drift_e_outage<i>_m`` = |Δδp_E|
+    (the paper's "drift in y"), Δ = change over the window (:func:`navbench.metrics.window_change`). (N, T, 3) → N rows.
+    """
+    import pandas as pd
+
+    columns = {}
+    for i, window in enumerate(outages_s, start=1):
+        change = metrics.window_change(pos_err, time_s, tuple(window))
+        columns[f"drift_ne_outage{i}_m"] = np.linalg.norm(change[:, :2], axis=1)
+        columns[f"drift_e_outage{i}_m"] = np.abs(change[:, 1])
+    return pd.DataFrame(columns)
+
+
+def summarize_cell(ds, settle_s: float, outages_s: Sequence[Sequence[float]],
+                   probability: float = PROBABILITY) -> CellSummary:
+    """Reduce one cell dataset (``navbench.store.open_cell``) to a :class:`CellSummary`."""
+    time_s = ds["time"].values
+    diverged = ds["diverged"].values.astype(bool)
+    settled = time_s >= settle_s
+    with warnings.catch_warnings():
+        # The VD model errors are NaN before the model's first step (t = 0): an all-NaN column is expected there.
+        warnings.simplefilter("ignore", RuntimeWarning)
+        rms = {name: metrics.rms_over_runs(ds[name].values, exclude=diverged)
+               for name in ("pos_err", "vel_err", "euler_err", "vd_vel_err", "vd_acc_err", "vd_omega_err")
+               if name in ds}
+    n_used = int((~diverged).sum())
+    nees_dof = int(ds.attrs.get("nees_dof", 0))
+    nees = (np.nanmean(ds["nees"].values[~diverged].astype(float), axis=0) if n_used
+            else np.full(time_s.shape, np.nan))
+    nees_band = metrics.nees_bounds(nees_dof, max(n_used, 1), probability)
+    consistency = {"nees": {
+        "all": metrics.fraction_within(nees, nees_band),
+        "after_settle": metrics.fraction_within(nees[settled], nees_band),
+    }}
+    nis, nis_dof, gated = {}, {}, {}
+    for name in ds.data_vars:
+        if not name.startswith("nis_") or name.startswith("nis_dof_"):
+            continue
+        source = name[len("nis_"):]
+        dof = ds[f"nis_dof_{source}"].values
+        avg, lo, hi = metrics.run_average_nis(ds[name].values, dof, exclude=diverged, probability=probability)
+        nis[source] = (avg, lo, hi)
+        positive = dof[dof > 0]
+        nis_dof[source] = int(np.median(positive)) if positive.size else 0
+        consistency[f"nis_{source}"] = {
+            "all": metrics.fraction_within_band(avg, lo, hi),
+            "after_settle": metrics.fraction_within_band(avg[settled], lo[settled], hi[settled]),
+        }
+        if f"gated_{source}" in ds:
+            gated[source] = int(ds[f"gated_{source}"].values.sum())
+    per_run = window_drifts(ds["pos_err"].values, time_s, outages_s)
+    per_run.insert(0, "run", ds["run"].values)
+    config = json.loads(ds.attrs.get("strategy_config", "{}") or "{}")
+    return CellSummary(
+        id=str(ds.attrs.get("cell", "")), strategy=str(ds.attrs.get("strategy", "")), level=strategy_level(config),
+        is_vd="vd_vel_err" in ds, n_runs=int(diverged.size), n_diverged=int(diverged.sum()), time_s=time_s,
+        rms=rms, nees=nees, nees_dof=nees_dof, nees_band=(float(nees_band[0]), float(nees_band[1])), nis=nis,
+        nis_dof=nis_dof, gated=gated, per_run=per_run, consistency=consistency,
+    )
+
+
+# -- tables ----------------------------------------------------------------------------------------------------------
+
+def _windows(config: Mapping[str, Any]) -> dict[str, Any]:
+    """The USBL outages and the current window of the matrix's base scenario (for shading and the drifts)."""
+    scenario = config["scenario"]
+    outages: list[list[float]] = []
+    for params in scenario.get("sensors", {}).values():
+        if params.get("outages_s"):
+            outages = [list(map(float, w)) for w in params["outages_s"]]
+            break
+    current = dict(scenario.get("truth", {}).get("current", {}))
+    return {"outages_s": outages, "current": current if current.get("speed_mps", 0.0) > 0.0 else None}
+
+
+def match_baseline(cell_id: str, cells: Mapping[str, Mapping[str, Any]], baseline: str) -> str | None:
+    """The baseline cell to pair ``cell_id`` with: a cell of strategy ``baseline`` whose sweep values agree.
+
+    Sweeps the baseline does not have (a strategy sweep of an aiding source it lacks) are ignored; among matches the
+    one sharing most sweep values wins. None if the matrix has no baseline cell.
+    """
+    params = cells[cell_id].get("params", {})
+    best, best_shared = None, -1
+    for cid, entry in cells.items():
+        if entry.get("strategy") != baseline:
+            continue
+        theirs = entry.get("params", {})
+        shared = [k for k in theirs if k in params]
+        if any(theirs[k] != params[k] for k in shared):
+            continue
+        if len(shared) > best_shared:
+            best, best_shared = cid, len(shared)
+    return best
+
+
+def relative_difference(navbench_value: float, paper_value: float) -> float:
+    """``navbench / paper − 1`` (NaN where the paper gives no number or 0)."""
+    if not np.isfinite(paper_value) or paper_value == 0.0 or not np.isfinite(navbench_value):
+        return float("nan")
+    return navbench_value / paper_value - 1.0
+
+
+def differs(navbench_value: float, paper_value: float, threshold: float = DIFFERS_THRESHOLD) -> bool:
+    """True where navbench is more than ``threshold`` (relative) from the paper; for a paper 0, where it is not 0."""
+    if not np.isfinite(paper_value):
+        return False
+    if paper_value == 0.0:
+        return bool(navbench_value != 0.0)
+    return bool(abs(navbench_value / paper_value - 1.0) > threshold)
+
+
+def _both_kept(runs, cell: str, base: str, columns: Sequence[str]):
+    """Per-run values of ``columns`` of two cells, aligned on the run index, runs diverged in either left out."""
+    a = runs[runs["cell"] == cell].set_index("run")
+    b = runs[runs["cell"] == base].set_index("run")
+    common = a.index.intersection(b.index)
+    keep = common[~(a.loc[common, "diverged"].to_numpy(bool) | b.loc[common, "diverged"].to_numpy(bool))]
+    return a.loc[keep, list(columns)], b.loc[keep, list(columns)]
+
+
+def headline_table(runs, summaries: Mapping[str, CellSummary], cells: Mapping[str, Mapping[str, Any]],
+                   baseline: str = DEFAULT_BASELINE):
+    """The paper's headline numbers next to navbench's, one row per (metric, cell). → pandas.DataFrame.
+
+    runs: ``runs.parquet`` joined with the drift columns of :func:`window_drifts` (one row per cell and run).
+    Columns: metric, strategy, navbench, paper (NaN where the paper gives no number), unit, ci_low, ci_high
+    (95 %, paired bootstrap over runs for ratios), vs_paper (navbench/paper − 1), differs, paper_says, paper_where,
+    cell, baseline, runs.
+    """
+    import pandas as pd
+
+    rows: list[dict[str, Any]] = []
+
+    def add(metric: str, cell: CellSummary, value: float, unit: str, ci=(np.nan, np.nan), base: str | None = None,
+            n: int | None = None, claim_key: str | None = None):
+        claim = PAPER_CLAIMS.get(claim_key or metric)
+        key = None if cell.strategy == baseline else cell.level
+        paper = float(claim.values.get(key, np.nan)) if claim else np.nan
+        if claim and cell.strategy != baseline and not cell.is_vd:
+            paper = np.nan  # another non-VD strategy: the paper has no number for it
+        rows.append({
+            "metric": metric, "strategy": cell.strategy, "navbench": float(value), "paper": paper, "unit": unit,
+            "ci_low": float(ci[0]), "ci_high": float(ci[1]), "vs_paper": relative_difference(value, paper),
+            "differs": differs(value, paper), "paper_says": claim.says if claim else "",
+            "paper_where": claim.where if claim else "", "cell": cell.id, "baseline": base or "",
+            "runs": n if n is not None else cell.n_used,
+        })
+
+    ordered = list(summaries.values())
+    ratio_metrics = [
+        ("position RMS ratio unaided/VD", "pos_rms_m"),
+        ("roll RMS ratio unaided/VD", "roll_rms_deg"),
+        ("pitch RMS ratio unaided/VD", "pitch_rms_deg"),
+        ("yaw RMS ratio unaided/VD", "yaw_rms_deg"),
+        ("outage 1 drift ratio unaided/VD", "drift_ne_outage1_m"),
+        ("outage 2 y drift ratio unaided/VD", "drift_e_outage2_m"),
+    ]
+    for metric, column in ratio_metrics:
+        for cell in ordered:
+            base = match_baseline(cell.id, cells, baseline)
+            if cell.strategy == baseline or base is None or column not in runs:
+                continue
+            a, b = _both_kept(runs, cell.id, base, [column])
+            if a.empty:
+                continue
+            ratio, lo, hi = metrics.paired_rms_ratio(b[column].to_numpy(), a[column].to_numpy(), PROBABILITY)
+            add(metric, cell, ratio, "1", (lo, hi), base, len(a))
+    for metric, column, unit in (("yaw RMS", "yaw_rms_deg", "deg"),
+                                 ("outage 1 horizontal drift", "drift_ne_outage1_m", "m"),
+                                 ("outage 2 y drift", "drift_e_outage2_m", "m")):
+        if column not in runs:
+            continue
+        for cell in ordered:
+            rows_c = runs[(runs["cell"] == cell.id) & ~runs["diverged"].astype(bool)]
+            add(metric, cell, metrics.pooled_rms(rows_c[column].to_numpy()), unit)
+    for cell in ordered:
+        if cell.strategy != baseline:
+            continue
+        rows_c = runs[(runs["cell"] == cell.id) & ~runs["diverged"].astype(bool)]
+        add("roll/pitch RMS ratio", cell, metrics.pooled_rms(rows_c["roll_rms_deg"].to_numpy())
+            / metrics.pooled_rms(rows_c["pitch_rms_deg"].to_numpy()), "1")
+    for cell in ordered:
+        add("diverged runs", cell, cell.n_diverged, f"of {cell.n_runs}", n=cell.n_runs)
+    return pd.DataFrame(rows)
+
+
+#: Per-run metrics compared on identical draws: column → (label, unit).
+PAIRED_METRICS: Mapping[str, tuple[str, str]] = {
+    "pos_rms_m": ("position RMS", "m"),
+    "vel_rms_mps": ("velocity RMS", "m/s"),
+    "roll_rms_deg": ("roll RMS", "deg"),
+    "pitch_rms_deg": ("pitch RMS", "deg"),
+    "yaw_rms_deg": ("yaw RMS", "deg"),
+    "drift_ne_outage1_m": ("outage 1 horizontal drift |Δδp_NE|", "m"),
+    "drift_ne_outage2_m": ("outage 2 horizontal drift |Δδp_NE|", "m"),
+    "drift_e_outage2_m": ("outage 2 y drift |Δδp_E|", "m"),
+}
+
+
+def paired_table(runs, summaries: Mapping[str, CellSummary], cells: Mapping[str, Mapping[str, Any]],
+                 baseline: str = DEFAULT_BASELINE):
+    """Per-run differences cell − baseline on the same draws: mean, 95 % t-interval, and both means. → DataFrame.
+
+    Columns: cell, strategy, baseline, metric, column, unit, runs, mean_cell, mean_baseline, mean_difference,
+    ci_low, ci_high, significant (the interval excludes 0). Runs diverged in either cell are left out.
+    """
+    import pandas as pd
+
+    rows = []
+    for cell in summaries.values():
+        base = match_baseline(cell.id, cells, baseline)
+        if base is None or base == cell.id:
+            continue
+        columns = [c for c in PAIRED_METRICS if c in runs]
+        a, b = _both_kept(runs, cell.id, base, columns)
+        for column in columns:
+            mean, lo, hi = (metrics.paired_difference(a[column].to_numpy(), b[column].to_numpy(), PROBABILITY)
+                            if len(a) else (np.nan, np.nan, np.nan))
+            label, unit = PAIRED_METRICS[column]
+            rows.append({"cell": cell.id, "strategy": cell.strategy, "baseline": base, "metric": label,
+                         "column": column, "unit": unit, "runs": len(a), "mean_cell": float(a[column].mean()),
+                         "mean_baseline": float(b[column].mean()), "mean_difference": mean, "ci_low": lo,
+                         "ci_high": hi, "significant": bool(np.isfinite(lo) and (lo > 0 or hi < 0))})
+    return pd.DataFrame(rows)
+
+
+def cells_table(runs, summaries: Mapping[str, CellSummary]):
+    """Per-cell pooled metrics (RMS over runs and t >= settle_s; drifts RMS over runs). → DataFrame."""
+    import pandas as pd
+
+    rows = []
+    for cell in summaries.values():
+        rows_c = runs[(runs["cell"] == cell.id) & ~runs["diverged"].astype(bool)]
+        row = {"cell": cell.id, "strategy": cell.strategy, "level": cell.level or "", "runs": cell.n_runs,
+               "diverged": cell.n_diverged}
+        for column in ("pos_rms_m", "vel_rms_mps", "roll_rms_deg", "pitch_rms_deg", "yaw_rms_deg",
+                       *(c for c in runs.columns if c.startswith(("drift_ne_", "drift_e_")))):
+            row[column] = metrics.pooled_rms(rows_c[column].to_numpy()) if column in rows_c else np.nan
+        for source, count in cell.gated.items():
+            row[f"gated_{source}"] = count
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def consistency_table(summaries: Mapping[str, CellSummary], settle_s: float):
+    """Fraction of samples the run-averaged NEES / NIS lie in their 95 % band (about 0.95 if consistent).
+
+    Columns: cell, statistic (``nees`` or ``nis_<source>``), dof, runs, band, mean_after_settle (time mean of the
+    run average over t >= settle_s; ≈ dof if consistent), in_band_all, in_band_after_settle, gated (residuals the
+    source's chi-square gate rejected, all runs).
+    """
+    import pandas as pd
+
+    rows = []
+    for cell in summaries.values():
+        for stat, fractions in cell.consistency.items():
+            if stat == "nees":
+                values, dof, band = cell.nees, cell.nees_dof, f"[{cell.nees_band[0]:.3g}, {cell.nees_band[1]:.3g}]"
+            else:
+                source = stat[len("nis_"):]
+                values, dof = cell.nis[source][0], cell.nis_dof[source]
+                lo, hi = cell.nis[source][1], cell.nis[source][2]
+                band = f"[{np.nanmedian(lo):.3g}, {np.nanmedian(hi):.3g}] (median)" if np.any(np.isfinite(lo)) \
+                    else "-"
+            after = (cell.time_s >= settle_s) & np.isfinite(values)
+            rows.append({"cell": cell.id, "statistic": stat, "dof": dof, "runs": cell.n_used, "band": band,
+                         "mean_after_settle": float(np.mean(values[after])) if np.any(after) else np.nan,
+                         "in_band_all": fractions["all"], "in_band_after_settle": fractions["after_settle"],
+                         "gated": cell.gated.get(stat[len("nis_"):], 0) if stat != "nees" else 0})
+    return pd.DataFrame(rows)
+
+
+def _duration_s(start: str | None, end: str | None) -> float:
+    try:
+        return (_dt.datetime.fromisoformat(end) - _dt.datetime.fromisoformat(start)).total_seconds()
+    except (TypeError, ValueError):
+        return float("nan")
+
+
+#: Manifest keys under which a peak memory may be recorded (the harness does not record one yet).
+PEAK_MEMORY_KEYS = ("peak_rss_mb", "peak_memory_mb", "max_rss_mb")
+
+
+def _peak_memory(entry: Mapping[str, Any]) -> float:
+    for key in PEAK_MEMORY_KEYS:
+        if entry.get(key) is not None:
+            return float(entry[key])
+    return float("nan")
+
+
+def cost_tables(manifest: Mapping[str, Any]):
+    """Compute cost from the manifest: per cell (time per run and per run-step) and per session. → 2 DataFrames."""
+    import pandas as pd
+
+    scenario = manifest["config"]["scenario"]["scenario"]
+    steps = int(round(scenario["duration_s"] * scenario["filter_rate_hz"]))
+    rows = []
+    for cid, entry in manifest["cells"].items():
+        runs = int(entry.get("runs_done") or 0)
+        compute = float(entry.get("compute_s") or 0.0)
+        rows.append({"cell": cid, "strategy": entry.get("strategy"), "status": entry.get("status"), "runs": runs,
+                     "steps_per_run": steps, "compute_s": compute,
+                     "per_run_s": compute / runs if runs else np.nan,
+                     "per_run_step_us": 1e6 * compute / (runs * steps) if runs and steps else np.nan,
+                     "reused": bool(entry.get("reused", False)), "peak_memory_mb": _peak_memory(entry)})
+    sessions = []
+    for i, s in enumerate(manifest.get("sessions", [])):
+        sessions.append({"session": i, "command": "navbench " + shlex.join(map(str, s.get("argv", []))),
+                         "executor": s.get("executor"), "workers": s.get("workers"), "status": s.get("status"),
+                         "started_at": s.get("started_at"), "finished_at": s.get("finished_at"),
+                         "wall_s": _duration_s(s.get("started_at"), s.get("finished_at")),
+                         "units_computed": sum((s.get("units_computed") or {}).values()),
+                         "peak_memory_mb": _peak_memory(s)})
+    return pd.DataFrame(rows), pd.DataFrame(sessions)
+
+
+def provenance(manifest: Mapping[str, Any], results_dir: Path) -> dict[str, Any]:
+    """Everything needed to recompute the store: config hash, seed, runs, versions, git, command lines."""
+    cfg = manifest["config"]
+    return {
+        "results_dir": str(results_dir),
+        "matrix_file": manifest.get("matrix_file"),
+        "scenario": cfg["scenario"]["scenario"]["name"],
+        "config_hash": manifest.get("config_hash"),
+        "seed": manifest.get("seed"),
+        "runs": manifest.get("runs"),
+        "streams": (f"run i draws from streams keyed by (seed {manifest.get('seed')}, scenario "
+                    f"{cfg['scenario']['scenario']['name']!r}, run i, stream name); runs 0 … "
+                    f"{int(manifest.get('runs', 0)) - 1}, the same in every cell"),
+        "chunk_runs": manifest.get("chunk_runs"),
+        "output_rate_hz": manifest.get("output_rate_hz"),
+        "settle_s": cfg["matrix"].get("settle_s"),
+        "navbench_version": manifest.get("navbench_version"),
+        "git": manifest.get("git"),
+        "plugins": manifest.get("plugins", {}),
+        "status": manifest.get("status"),
+        "created_at": manifest.get("created_at"),
+        "finished_at": manifest.get("finished_at"),
+        "commands": ["navbench " + shlex.join(map(str, s.get("argv", []))) for s in manifest.get("sessions", [])],
+        "cell_hashes": {cid: e.get("hash") for cid, e in manifest["cells"].items()},
+        "report_command": "navbench " + shlex.join(sys.argv[1:]) if Path(sys.argv[0]).name == "navbench" else None,
+    }
+
+
+# -- the report ------------------------------------------------------------------------------------------------------
+
+@dataclass
+class Report:
+    """What :func:`build_report` wrote and computed."""
+
+    out_dir: Path
+    files: list[Path]
+    figures: dict[str, Path]
+    headline: Any
+    paired: Any
+    cells: Any
+    consistency: Any
+    cost: Any
+    sessions: Any
+    provenance: dict[str, Any]
+    notes: list[str]
+
+    @property
+    def n_differs(self) -> int:
+        return int(self.headline["differs"].sum()) if len(self.headline) else 0
+
+
+def build_report(results_dir: str | Path, out_dir: str | Path | None = None, *, registry=None,
+                 baseline: str = DEFAULT_BASELINE, mission: bool = True) -> Report:
+    """Read the store at ``results_dir`` and write the report into ``out_dir`` (default ``results_dir/report``).
+
+    registry: components (for the mission figure's truth and sensors; default: the installed plugins) ·
+    baseline: strategy the others are compared with · mission: draw Fig. 3 (needs the plant plugin; the truth
+    comes from the cache, else it is recomputed). Raises ConfigError if the store has no complete cell.
+    """
+    import pandas as pd
+
+    from navbench import report_figures as rf
+
+    results_dir = Path(results_dir)
+    manifest = read_manifest(results_dir)
+    out = Path(out_dir) if out_dir is not None else results_dir / "report"
+    complete = list_cells(results_dir)
+    if not complete:
+        raise ConfigError(f"{results_dir}: no complete cell to report on (status {manifest.get('status')!r}); run "
+                          f"'navbench matrix' to completion first")
+    notes: list[str] = []
+    if manifest.get("status") != "complete":
+        notes.append(f"The store's status is {manifest.get('status')!r}, not 'complete': the report covers the "
+                     f"{len(complete)} complete cell(s) only.")
+    missing = [cid for cid in manifest["cells"] if cid not in complete]
+    if missing:
+        notes.append(f"Cells not complete and left out: {', '.join(missing)}.")
+    config = manifest["config"]
+    settle_s = float(config["matrix"].get("settle_s", 30.0))
+    windows = _windows(config)
+
+    summaries: dict[str, CellSummary] = {}
+    for cid in complete:
+        ds = open_cell(results_dir, cid)
+        summaries[cid] = summarize_cell(ds, settle_s, windows["outages_s"])
+        del ds  # one cell's dataset in memory at a time
+    if not any(c.strategy == baseline for c in summaries.values()):
+        notes.append(f"No complete {baseline!r} cell: no ratios or paired comparisons against it.")
+
+    runs = read_runs(results_dir, complete)
+    drifts = pd.concat([s.per_run.assign(cell=cid) for cid, s in summaries.items()], ignore_index=True)
+    runs = runs.drop(columns=[c for c in drifts.columns if c not in ("cell", "run") and c in runs.columns])
+    runs = runs.merge(drifts, on=["cell", "run"], how="left")
+
+    headline = headline_table(runs, summaries, manifest["cells"], baseline)
+    paired = paired_table(runs, summaries, manifest["cells"], baseline)
+    cells = cells_table(runs, summaries)
+    consistency = consistency_table(summaries, settle_s)
+    cost, sessions = cost_tables(manifest)
+    prov = provenance(manifest, results_dir)
+
+    out.mkdir(parents=True, exist_ok=True)
+    fig_dir = out / "figures"
+    colors = rf.cell_colors(list(summaries), next((c.id for c in summaries.values() if c.strategy == baseline), None))
+    ordered = list(summaries.values())
+    figures: dict[str, Path] = {}
+    if mission:
+        try:
+            figures["mission"] = _mission_figure(config, manifest.get("matrix_file") or "", fig_dir / "mission.png",
+                                                 registry)
+        except Exception as exc:  # a report without Fig. 3 is still a report; say why it is missing
+            notes.append(f"Mission figure (Fig. 3) not drawn: {type(exc).__name__}: {exc}")
+    for variable in ("pos_err", "vel_err", "euler_err", "vd_vel_err", "vd_acc_err", "vd_omega_err"):
+        having = [c for c in ordered if variable in c.rms]
+        if having:
+            figures[variable] = rf.plot_error_rms(having, variable, fig_dir / f"{variable}_rms.png", windows,
+                                                  colors, settle_s=settle_s)
+    figures["nees"] = rf.plot_nees(ordered, fig_dir / "nees.png", windows, colors, PROBABILITY)
+    if any(c.nis for c in ordered):
+        figures["nis"] = rf.plot_nis(ordered, fig_dir / "nis.png", windows, colors, PROBABILITY)
+
+    files = []
+    for name, table in (("headline", headline), ("paired", paired), ("cells", cells),
+                        ("consistency", consistency), ("cost", cost), ("sessions", sessions)):
+        path = out / f"{name}.csv"
+        table.to_csv(path, index=False, float_format="%.10g")
+        files.append(path)
+    (out / "provenance.json").write_text(json.dumps(prov, indent=1, default=str) + "\n")
+    files.append(out / "provenance.json")
+    report = Report(out, files, figures, headline, paired, cells, consistency, cost, sessions, prov, notes)
+    (out / "summary.md").write_text(render_markdown(report, manifest, windows, settle_s))
+    (out / "index.html").write_text(render_html(report, manifest, windows, settle_s))
+    files += [out / "summary.md", out / "index.html"]
+    return report
+
+
+def _mission_figure(config: Mapping[str, Any], source: str, path: Path, registry) -> Path:
+    """Fig. 3 of the matrix's base scenario, exactly as ``navbench scenario show --plot`` draws it."""
+    from navbench.commands.scenario import summarize
+    from navbench.config import content_hash
+    from navbench.pipeline import get_truth
+    from navbench.plotting import plot_mission
+    from navbench.scenario import Scenario
+
+    if registry is None:
+        from navbench.plugins import load_registry
+
+        registry = load_registry()
+    data = config["scenario"]
+    scenario = Scenario(data=data, key=content_hash(data), source=source)
+    truth = get_truth(scenario, registry)
+    summary = summarize(scenario, truth, registry)
+    usbl = summary["usbl"]
+    return plot_mission(
+        truth, scenario, path,
+        transponder_e_m=usbl["transponder_e_m"] if usbl else None,
+        outages_s=usbl["outages_s"] if usbl else [],
+        usbl_time_s=usbl["time_s"] if usbl else None,
+        usbl_valid=usbl["valid"] if usbl else None,
+        plant_label=summary["plant_description"] or summary["plant"],
+        fin_limit_deg=summary["fin_limit_deg"],
+    )
+
+
+# -- rendering -------------------------------------------------------------------------------------------------------
+
+def fmt(value: Any, digits: int = 3) -> str:
+    """A number for a table: ``digits`` significant digits (no exponent from 0.001 to 10⁶), '–' for NaN/None."""
+    if value is None or (isinstance(value, (float, np.floating)) and not math.isfinite(value)):
+        return "–"
+    if isinstance(value, (bool, np.bool_)):
+        return "yes" if value else "no"
+    if isinstance(value, (int, np.integer)):
+        return str(int(value))
+    if isinstance(value, (float, np.floating)):
+        v = float(value)
+        if v == 0.0:
+            return "0"
+        if 1e-3 <= abs(v) < 1e6:
+            return f"{v:#.{digits}g}".rstrip(".") if abs(v) < 10 ** digits else f"{v:.0f}"
+        return f"{v:.{digits - 1}e}"
+    return str(value)
+
+
+def _percent(x: float) -> str:
+    return "–" if not np.isfinite(x) else f"{x:+.0%}"
+
+
+def embed_png(path: str | Path) -> str:
+    """A ``data:`` URI of a PNG file (the page needs no other file)."""
+    return "data:image/png;base64," + base64.b64encode(Path(path).read_bytes()).decode("ascii")
+
+
+#: Figures in page order: key → (title, caption).
+FIGURE_TEXT: Mapping[str, tuple[str, str]] = {
+    "mission": ("Mission (paper Fig. 3)", "The truth trajectory of the matrix's base scenario, the transponder, the "
+                "USBL fixes kept and lost in the outages, the current window."),
+    "pos_err": ("Position error (paper Fig. 4)", "RMS over runs of each NED component of the position error."),
+    "vel_err": ("Velocity error (paper Fig. 5)", "RMS over runs of each NED component of the velocity error."),
+    "euler_err": ("Attitude error (paper Fig. 6)", "RMS over runs of the roll, pitch and yaw errors."),
+    "vd_vel_err": ("VD model velocity error (paper Fig. 7)", "Linear velocity of the embedded (perturbed) model "
+                   "integrated on its own, minus the truth, body frame; the filter does not use it (as in the "
+                   "paper)."),
+    "vd_acc_err": ("VD model acceleration error (paper Fig. 8)", "Linear acceleration the embedded model gives, "
+                   "minus the truth, body frame: what enters the z_v residual."),
+    "vd_omega_err": ("VD model angular velocity error (paper Fig. 9)", "The VD's integrated angular velocity minus "
+                     "the truth, body frame: what enters the z_ω residual."),
+    "nees": ("NEES", "Run-averaged NEES of the full error state; grey: the two-sided 95 % chi-square band for the "
+             "number of runs (Bar-Shalom et al. 2001, §5.4). Above the band: the filter is overconfident."),
+    "nis": ("NIS", "Run-averaged NIS of each aiding source at the samples where it updated, with its 95 % band."),
+}
+
+_CSS = """
+body{font-family:system-ui,-apple-system,"Segoe UI",Roboto,sans-serif;margin:0 auto;max-width:1240px;
+padding:0 18px 40px;color:#1b1b1b;line-height:1.45}
+h1{font-size:1.6em;margin:18px 0 4px}h2{border-bottom:2px solid #ddd;padding-bottom:3px;margin-top:34px}
+h3{margin:20px 0 6px}
+table{border-collapse:collapse;font-size:13px;margin:8px 0 14px}th,td{border:1px solid #d6d6d6;padding:3px 7px;
+vertical-align:top}th{background:#f2f2f2;text-align:left}td.num{text-align:right;font-variant-numeric:tabular-nums;
+white-space:nowrap}tr:nth-child(even) td{background:#fafafa}
+.differs{color:#fff;background:#b3261e;border-radius:3px;padding:1px 5px;font-weight:600;white-space:nowrap}
+.agrees{color:#1e6b2e;font-weight:600;white-space:nowrap}.muted{color:#666}.small{font-size:12px}
+.note{background:#fff4ce;border-left:4px solid #e0a800;padding:6px 10px;margin:8px 0}
+.verdict{background:#eef4fb;border-left:4px solid #2f6db5;padding:8px 12px;margin:10px 0}
+figure{margin:16px 0 26px}figure img{max-width:100%;height:auto;border:1px solid #e2e2e2}
+.scroll{overflow-x:auto;max-width:100%}
+figcaption{font-size:13px;color:#444;margin-top:4px}nav a{margin-right:12px}code{background:#f4f4f4;padding:0 3px}
+"""
+
+
+def _esc(value: Any) -> str:
+    return html.escape(str(value), quote=True)
+
+
+def _html_table(headers: Sequence[str], rows: Sequence[Sequence[Any]], numeric: Sequence[bool] | None = None,
+                raw: bool = False) -> str:
+    """An HTML table; cells are escaped unless ``raw`` (then they are HTML already)."""
+    numeric = numeric or [False] * len(headers)
+    head = "".join(f"<th>{_esc(h)}</th>" for h in headers)
+    body = []
+    num = ' class="num"'
+    for row in rows:
+        cells = "".join(f"<td{num if numeric[k] else ''}>{cell if raw else _esc(cell)}</td>"
+                        for k, cell in enumerate(row))
+        body.append(f"<tr>{cells}</tr>")
+    # A wide table scrolls inside its own box instead of widening the page.
+    return (f"<div class=\"scroll\"><table><thead><tr>{head}</tr></thead><tbody>{''.join(body)}</tbody></table>"
+            "</div>")
+
+
+def _md_table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
+    def clean(cell: Any) -> str:
+        return str(cell).replace("|", "\\|").replace("\n", " ")
+
+    lines = ["| " + " | ".join(map(clean, headers)) + " |", "|" + "---|" * len(headers)]
+    lines += ["| " + " | ".join(map(clean, row)) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def _verdict(row: Mapping[str, Any]) -> tuple[str, str]:
+    """(plain text, HTML) of a headline row's comparison with the paper."""
+    if not np.isfinite(row["paper"]):
+        return "no paper number", '<span class="muted">no paper number</span>'
+    if row["paper"] == 0.0:
+        text = "agrees (none)" if not row["differs"] else f"DIFFERS ({fmt(row['navbench'])}, paper none)"
+        tag = ('<span class="agrees">agrees (none)</span>' if not row["differs"]
+               else f'<span class="differs">differs ({_esc(fmt(row["navbench"]))}, paper none)</span>')
+        return text, tag
+    if row["differs"]:
+        how = _percent(row["vs_paper"]) if np.isfinite(row["vs_paper"]) else f"paper {fmt(row['paper'])}"
+        return f"DIFFERS ({how})", f'<span class="differs">differs ({_esc(how)})</span>'
+    how = _percent(row["vs_paper"]) if np.isfinite(row["vs_paper"]) else "equal"
+    return f"agrees ({how})", f'<span class="agrees">within 30 % ({_esc(how)})</span>'
+
+
+def _headline_rows(headline) -> list[dict[str, Any]]:
+    rows = []
+    for row in headline.to_dict("records"):
+        ci = (f"[{fmt(row['ci_low'])}, {fmt(row['ci_high'])}]" if np.isfinite(row["ci_low"]) else "")
+        text, tag = _verdict(row)
+        value = int(row["navbench"]) if row["metric"] == "diverged runs" else row["navbench"]
+        rows.append({"metric": row["metric"], "cell": row["cell"], "navbench": fmt(value), "ci": ci,
+                     "unit": row["unit"], "paper": fmt(row["paper"]), "text": text, "tag": tag,
+                     "says": row["paper_says"], "where": row["paper_where"], "baseline": row["baseline"],
+                     "runs": row["runs"]})
+    return rows
+
+
+def _paired_rows(paired) -> list[list[str]]:
+    return [[r["cell"], r["baseline"], r["metric"], r["unit"], fmt(r["mean_baseline"]), fmt(r["mean_cell"]),
+             fmt(r["mean_difference"]), f"[{fmt(r['ci_low'])}, {fmt(r['ci_high'])}]",
+             "yes" if r["significant"] else "no", r["runs"]] for r in paired.to_dict("records")]
+
+
+PAIRED_HEADERS = ("cell", "baseline", "metric", "unit", "baseline mean", "cell mean", "mean difference",
+                  "95 % t-interval", "interval excludes 0", "runs")
+
+
+def _cells_rows(cells) -> tuple[list[str], list[list[str]]]:
+    headers = [c for c in cells.columns]
+    return headers, [[fmt(v) if not isinstance(v, str) else v for v in row] for row in cells.itertuples(index=False)]
+
+
+def _consistency_rows(consistency) -> list[list[str]]:
+    return [[r["cell"], r["statistic"], r["dof"], r["runs"], r["band"], fmt(r["mean_after_settle"]),
+             fmt(r["in_band_all"], 2), fmt(r["in_band_after_settle"], 2), r["gated"]]
+            for r in consistency.to_dict("records")]
+
+
+CONSISTENCY_HEADERS = ("cell", "statistic", "dof", "runs", "95 % band of the run average", "mean after settle",
+                       "in band (all t)", "in band (t ≥ settle)", "gated residuals")
+
+
+def _cost_rows(cost) -> list[list[str]]:
+    return [[r["cell"], r["status"], r["runs"], r["steps_per_run"], fmt(r["compute_s"]), fmt(r["per_run_s"]),
+             fmt(r["per_run_step_us"]), "yes" if r["reused"] else "no",
+             fmt(r["peak_memory_mb"]) if np.isfinite(r["peak_memory_mb"]) else "not recorded"]
+            for r in cost.to_dict("records")]
+
+
+COST_HEADERS = ("cell", "status", "runs", "filter steps per run", "compute (s)", "per run (s)",
+                "per run-step (µs)", "reused", "peak memory (MB)")
+
+
+def _session_rows(sessions) -> list[list[str]]:
+    return [[r["session"], r["command"], r["executor"], r["workers"], r["status"], fmt(r["wall_s"]),
+             r["units_computed"], r["started_at"]] for r in sessions.to_dict("records")]
+
+
+SESSION_HEADERS = ("session", "command", "executor", "workers", "status", "wall time (s)", "units computed",
+                   "started")
+
+DEFINITIONS = [
+    "RMS metrics: per run, the RMS over t ≥ settle_s of the error (3-D norm for position and velocity, each Euler "
+    "angle for attitude); a cell's value pools all its runs, sqrt(mean over runs of the per-run RMS²), so it is the "
+    "RMS over every (run, time) sample after settle_s.",
+    "Ratio unaided/VD: the pooled RMS of the baseline over the VD cell's, on the same runs (runs diverged in either "
+    "are left out); 95 % interval: paired bootstrap over runs (4000 resamples, fixed seed).",
+    "Drift over an outage: per run, the change of the position error over the window, Δδp = δp(t1) − δp(t0) at the "
+    "output samples nearest the window ends; 'horizontal' is |Δδp_NE|, 'y drift' is |Δδp_E| (y = east in NED, the "
+    "paper's y); a cell's value is the RMS over runs, the size of the drift a typical run sees.",
+    "Paired comparisons: per-run difference cell − baseline (same noise draws and initial errors), mean and "
+    "two-sided 95 % Student-t interval; 'interval excludes 0' marks a difference the runs resolve.",
+    "Consistency: the NEES (NIS) averaged over the non-diverged runs at each output time against the two-sided 95 % "
+    "band χ²_{Σdof}(0.025)/n … χ²_{Σdof}(0.975)/n; a consistent filter is in the band about 95 % of the time.",
+    "'differs': navbench is more than 30 % from the paper's number (relative), or not 0 where the paper says none.",
+]
+
+
+def _prov_rows(prov: Mapping[str, Any]) -> list[tuple[str, str]]:
+    git = prov.get("git") or {}
+    git_text = f"{git.get('commit', '?')}{' (dirty working tree)' if git.get('dirty') else ''}" if git else "unknown"
+    rows = [("matrix file", prov.get("matrix_file")), ("scenario", prov.get("scenario")),
+            ("config hash", prov.get("config_hash")), ("master seed", prov.get("seed")),
+            ("runs per cell", prov.get("runs")), ("random streams", prov.get("streams")),
+            ("chunk runs", prov.get("chunk_runs")), ("output rate", f"{prov.get('output_rate_hz')} Hz"),
+            ("settle_s", f"{prov.get('settle_s')} s"), ("navbench", prov.get("navbench_version")),
+            ("git commit", git_text), ("store status", prov.get("status")),
+            ("created / finished", f"{prov.get('created_at')} / {prov.get('finished_at')}")]
+    rows += [(f"command {i}", cmd) for i, cmd in enumerate(prov.get("commands", []))]
+    if prov.get("report_command"):
+        rows.append(("report command", prov["report_command"]))
+    return [(k, "–" if v is None else str(v)) for k, v in rows]
+
+
+def _title(manifest: Mapping[str, Any]) -> tuple[str, str]:
+    sc = manifest["config"]["scenario"]["scenario"]
+    cells = manifest["cells"]
+    return (f"navbench report: {sc['name']}",
+            f"{len(cells)} cell(s) × {manifest.get('runs')} Monte Carlo runs, {sc['duration_s']:g} s missions, "
+            f"matrix file {manifest.get('matrix_file')}, seed {manifest.get('seed')}")
+
+
+def _summary_sentence(report: Report) -> str:
+    with_paper = report.headline[np.isfinite(report.headline["paper"])] if len(report.headline) else report.headline
+    n = len(with_paper)
+    k = int(with_paper["differs"].sum()) if n else 0
+    return (f"{n - k} of the {n} headline numbers the paper states are within 30 % of navbench's; {k} differ by "
+            f"more (flagged 'differs' below). The docs (docs/report.md) discuss why navbench can differ: the "
+            f"INFANTE surrogate model, the filter's model-error tuning and the metric definitions.")
+
+
+def render_html(report: Report, manifest: Mapping[str, Any], windows: Mapping[str, Any], settle_s: float) -> str:
+    """The self-contained ``index.html``: figures as base64 PNG, inline CSS, no script and no external resource."""
+    title, subtitle = _title(manifest)
+    generated = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
+    parts = [f"<!doctype html><html lang=\"en\"><head><meta charset=\"utf-8\"><title>{_esc(title)}</title>"
+             f"<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\"><style>{_CSS}</style>"
+             f"</head><body><h1>{_esc(title)}</h1><p class=\"muted\">{_esc(subtitle)}. Reproduces Morgado, "
+             f"Oliveira, Silvestre, Vasconcelos, “Embedded Vehicle Dynamics Aiding for USBL/INS Underwater "
+             f"Navigation System”, IEEE TCST 2014. Generated {generated} by navbench "
+             f"{_esc(manifest.get('navbench_version'))}.</p>",
+             "<nav><a href=\"#headline\">Paper vs navbench</a><a href=\"#figures\">Figures</a><a href=\"#cells\">"
+             "Cells</a><a href=\"#paired\">Paired comparisons</a><a href=\"#consistency\">Consistency</a><a "
+             "href=\"#cost\">Compute cost</a><a href=\"#provenance\">Provenance</a><a href=\"#definitions\">"
+             "Definitions</a></nav>"]
+    parts += [f"<p class=\"note\">{_esc(n)}</p>" for n in report.notes]
+    parts.append(f"<p class=\"verdict\">{_esc(_summary_sentence(report))}</p>")
+
+    parts.append("<h2 id=\"headline\">The paper's headline results next to navbench's</h2>")
+    rows = [[_esc(r["metric"]), _esc(r["cell"]), f"<b>{_esc(r['navbench'])}</b>", _esc(r["ci"]), _esc(r["unit"]),
+             _esc(r["paper"]), r["tag"], f"{_esc(r['says'])} <span class=\"muted small\">({_esc(r['where'])})</span>"
+             if r["says"] else "", _esc(r["runs"])] for r in _headline_rows(report.headline)]
+    parts.append(_html_table(("metric", "cell", "navbench", "95 % interval", "unit", "paper", "vs paper",
+                              "the paper says", "runs"), rows, (False, False, True, True, False, True, False, False,
+                                                                True), raw=True))
+    parts.append("<p class=\"small muted\">Ratios are baseline ÷ VD cell on the same runs (larger: VD better). "
+                 "Drifts are RMS over runs of the per-run drift over the outage. Definitions at the end.</p>")
+
+    parts.append("<h2 id=\"figures\">Figures</h2>")
+    window_text = ", ".join(f"[{a:g}, {b:g}] s" for a, b in windows.get("outages_s", [])) or "none"
+    current = windows.get("current")
+    parts.append(f"<p class=\"small\">Shaded: USBL outages {_esc(window_text)} (orange, hatched)"
+                 + (f"; current {current['speed_mps']:g} m/s from {current['from_deg']:g}° during "
+                    f"[{current['start_s']:g}, {current['end_s']:g}] s (blue)" if current else "")
+                 + f". RMS curves leave diverged runs out; dotted line: settle_s = {settle_s:g} s.</p>")
+    for key, (fig_title, caption) in FIGURE_TEXT.items():
+        if key not in report.figures:
+            continue
+        parts.append(f"<figure id=\"fig-{key}\"><h3>{_esc(fig_title)}</h3><img src=\"{embed_png(report.figures[key])}\""
+                     f" alt=\"{_esc(fig_title)}\"><figcaption>{_esc(caption)}</figcaption></figure>")
+
+    parts.append("<h2 id=\"cells\">Per-cell metrics</h2><p class=\"small muted\">Pooled over the non-diverged runs "
+                 "and t ≥ settle_s (RMS); drifts RMS over runs; gated: residuals rejected by the source's "
+                 "chi-square gate, all runs.</p>")
+    headers, rows = _cells_rows(report.cells)
+    parts.append(_html_table(headers, rows, [h not in ("cell", "strategy") for h in headers]))
+
+    parts.append("<h2 id=\"paired\">Paired comparisons on identical noise draws</h2><p class=\"small muted\">Run i "
+                 "of every cell uses the same noise, biases and initial errors, so the per-run difference removes "
+                 "the run-to-run spread: a difference smaller than either cell's scatter is still resolved.</p>")
+    parts.append(_html_table(PAIRED_HEADERS, _paired_rows(report.paired), [False] * 4 + [True] * 4 + [False, True]))
+
+    parts.append("<h2 id=\"consistency\">Consistency (NEES, NIS)</h2><p class=\"small muted\">Fraction of output "
+                 "samples at which the run-averaged statistic lies inside its two-sided 95 % chi-square band "
+                 "(about 0.95 for a consistent filter).</p>")
+    parts.append(_html_table(CONSISTENCY_HEADERS, _consistency_rows(report.consistency),
+                             (False, False, True, True, False, True, True, True, True)))
+
+    parts.append("<h2 id=\"cost\">Compute cost</h2><p class=\"small muted\">Compute time is the sum of the work "
+                 "units' time (all workers); wall time is per session. Peak memory is shown where the store "
+                 "records it.</p>")
+    parts.append(_html_table(COST_HEADERS, _cost_rows(report.cost), (False, False) + (True,) * 5 + (False, True)))
+    parts.append(_html_table(SESSION_HEADERS, _session_rows(report.sessions),
+                             (True, False, False, True, False, True, True, False)))
+
+    parts.append("<h2 id=\"provenance\">Provenance</h2>")
+    prov = report.provenance
+    parts.append(_html_table(("item", "value"), _prov_rows(prov)))
+    parts.append("<h3>Plugins</h3>")
+    parts.append(_html_table(("plugin module", "distribution", "version"),
+                             [(m, p.get("distribution"), p.get("version")) for m, p in prov["plugins"].items()]))
+    parts.append("<h3>Cell hashes</h3>")
+    parts.append(_html_table(("cell", "hash"), list(prov["cell_hashes"].items())))
+
+    parts.append("<h2 id=\"definitions\">Definitions</h2><ul>"
+                 + "".join(f"<li>{_esc(d)}</li>" for d in DEFINITIONS) + "</ul></body></html>\n")
+    return "".join(parts)
+
+
+def render_markdown(report: Report, manifest: Mapping[str, Any], windows: Mapping[str, Any], settle_s: float) -> str:
+    """``summary.md``: the tables in Markdown, figures linked from ``figures/``."""
+    title, subtitle = _title(manifest)
+    lines = [f"# {title}", "", subtitle + ".", ""]
+    lines += [f"> **Note.** {n}" for n in report.notes]
+    lines += ["", _summary_sentence(report), "", "## The paper's headline results next to navbench's", ""]
+    rows = [[r["metric"], r["cell"], r["navbench"], r["ci"], r["unit"], r["paper"], r["text"],
+             f"{r['says']} ({r['where']})" if r["says"] else ""] for r in _headline_rows(report.headline)]
+    lines += [_md_table(("metric", "cell", "navbench", "95 % interval", "unit", "paper", "vs paper",
+                         "the paper says"), rows), ""]
+    lines += ["## Figures", ""]
+    for key, (fig_title, caption) in FIGURE_TEXT.items():
+        if key in report.figures:
+            rel = Path(report.figures[key]).relative_to(report.out_dir).as_posix()
+            lines += [f"![{fig_title}]({rel})", f"*{fig_title}.* {caption}", ""]
+    headers, rows = _cells_rows(report.cells)
+    lines += ["## Per-cell metrics", "", _md_table(headers, rows), ""]
+    lines += ["## Paired comparisons on identical noise draws", "", _md_table(PAIRED_HEADERS,
+                                                                              _paired_rows(report.paired)), ""]
+    lines += ["## Consistency (NEES, NIS)", "", _md_table(CONSISTENCY_HEADERS,
+                                                          _consistency_rows(report.consistency)), ""]
+    lines += ["## Compute cost", "", _md_table(COST_HEADERS, _cost_rows(report.cost)), "",
+              _md_table(SESSION_HEADERS, _session_rows(report.sessions)), ""]
+    prov = report.provenance
+    lines += ["## Provenance", "", _md_table(("item", "value"), _prov_rows(prov)), "",
+              _md_table(("plugin module", "distribution", "version"),
+                        [(m, p.get("distribution"), p.get("version")) for m, p in prov["plugins"].items()]), ""]
+    lines += ["## Definitions", ""] + [f"- {d}" for d in DEFINITIONS] + [""]
+    return "\n".join(lines)
+
+
+__all__ = [
+    "DEFAULT_BASELINE", "DIFFERS_THRESHOLD", "PAPER_CLAIMS", "PROBABILITY", "CellSummary", "PaperClaim", "Report",
+    "build_report", "cells_table", "consistency_table", "cost_tables", "differs", "embed_png", "fmt",
+    "headline_table", "match_baseline", "paired_table", "provenance", "relative_difference", "render_html",
+    "render_markdown", "strategy_level", "summarize_cell", "window_drifts",
+]

@@ -1,0 +1,119 @@
+"""Metrics against hand-computed values on tiny synthetic datasets, and against scipy where an oracle exists."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from navbench import metrics
+
+
+def test_rms_over_runs_by_hand_and_exclusion():
+    # Two runs, two times, one component: at t0 the errors are 3 and 4, at t1 1 and 7.
+    err = np.array([[[3.0], [1.0]], [[4.0], [7.0]]])
+    rms = metrics.rms_over_runs(err)
+    np.testing.assert_allclose(rms[:, 0], [np.sqrt((9 + 16) / 2), np.sqrt((1 + 49) / 2)], rtol=1e-15)
+    # Leaving run 1 out leaves run 0's absolute error.
+    np.testing.assert_allclose(metrics.rms_over_runs(err, exclude=np.array([False, True]))[:, 0], [3.0, 1.0])
+
+
+def test_run_rms_uses_only_samples_after_settle():
+    time_s = np.array([0.0, 10.0, 20.0, 30.0, 40.0])
+    # A huge error before settle_s = 30 s must not count; after it the 3-D errors have norms 3 and 5 ([0,0,3], [3,4,0]).
+    err = np.zeros((1, 5, 3))
+    err[0, :3] = 1e6
+    err[0, 3] = [0.0, 0.0, 3.0]
+    err[0, 4] = [3.0, 4.0, 0.0]
+    np.testing.assert_allclose(metrics.run_rms(err, time_s, 30.0), [np.sqrt((9 + 25) / 2)], rtol=1e-15)
+    assert metrics.pooled_rms(np.array([3.0, 4.0])) == pytest.approx(np.sqrt(12.5), rel=1e-15)
+
+
+def test_drift_over_a_window_by_hand():
+    time_s = np.arange(0.0, 10.01, 0.5)
+    # δp = [0.1 t, −0.2 t, 0] + a per-run offset: the change over [2, 6] s is [0.4, −0.8, 0] whatever the offset.
+    offsets = np.array([[5.0, 0.0, 1.0], [-3.0, 2.0, 0.0]])
+    pos_err = offsets[:, None, :] + np.stack([0.1 * time_s, -0.2 * time_s, 0 * time_s], axis=1)[None]
+    change = metrics.window_change(pos_err, time_s, (2.0, 6.0))
+    np.testing.assert_allclose(change, [[0.4, -0.8, 0.0]] * 2, atol=1e-12)
+    # Window ends between samples take the nearest ones: 2.1 → 2.0, 5.8 → 6.0.
+    np.testing.assert_allclose(metrics.window_change(pos_err, time_s, (2.1, 5.8)), change, atol=1e-12)
+    # outage_drift is the growth of the horizontal norm: run 0 goes from |[5.2, −0.4]| to |[5.6, −1.2]|.
+    expected = np.hypot(5.6, -1.2) - np.hypot(5.2, -0.4)
+    assert metrics.outage_drift(pos_err, time_s, (2.0, 6.0))[0] == pytest.approx(expected, rel=1e-12)
+
+
+@pytest.mark.parametrize("dof, n_runs, expected", [(18, 100, (16.84, 19.19)), (3, 100, (2.54, 3.50))])
+def test_nees_bounds_match_the_design_numbers(dof, n_runs, expected):
+    # DESIGN.md quotes the bounds to 2 decimals: agreement within half a unit of the last digit.
+    lo, hi = metrics.nees_bounds(dof, n_runs)
+    assert lo == pytest.approx(expected[0], abs=0.005)
+    assert hi == pytest.approx(expected[1], abs=0.005)
+    # The general band gives the same numbers for N terms of `dof` each.
+    lo2, hi2 = metrics.chi2_average_bounds(n_runs * dof, n_runs)
+    assert (float(lo2), float(hi2)) == pytest.approx((lo, hi), rel=1e-12)
+
+
+def test_nees_band_covers_95_percent_of_simulated_averages():
+    # 20 000 averages of N = 100 chi-square(3) draws: the band must hold 95 % of them; the binomial sd of the
+    # fraction is sqrt(.95·.05/20000) = 0.0015, so ±0.006 is 4 sd.
+    rng = np.random.default_rng(3)
+    averages = rng.chisquare(3, size=(20_000, 100)).mean(axis=1)
+    inside = metrics.fraction_within(averages, metrics.nees_bounds(3, 100))
+    assert inside == pytest.approx(0.95, abs=0.006)
+
+
+def test_run_average_nis_by_hand():
+    # Run 0 updates at t0 (2 dof) and t2 (3 dof); run 1 at t0 (2 dof) and t1 (1 dof); nobody at t3.
+    nis = np.array([[2.0, 0.0, 5.0, 0.0], [4.0, 1.0, 0.0, 0.0]])
+    dof = np.array([[2, 0, 3, 0], [2, 1, 0, 0]])
+    avg, lo, hi = metrics.run_average_nis(nis, dof)
+    np.testing.assert_allclose(avg[:3], [3.0, 1.0, 5.0])
+    assert np.isnan(avg[3]) and np.isnan(lo[3]) and np.isnan(hi[3])
+    # t0: the sum of 2 terms is χ²(4), the average's band χ²₄(q)/2; t1 and t2 one term each.
+    np.testing.assert_allclose(lo[:3], [stats.chi2.ppf(0.025, 4) / 2, stats.chi2.ppf(0.025, 1),
+                                        stats.chi2.ppf(0.025, 3)], rtol=1e-12)
+    np.testing.assert_allclose(hi[:3], [stats.chi2.ppf(0.975, 4) / 2, stats.chi2.ppf(0.975, 1),
+                                        stats.chi2.ppf(0.975, 3)], rtol=1e-12)
+    # Excluding run 1 leaves run 0 alone: t1 has no update.
+    avg_x, _, _ = metrics.run_average_nis(nis, dof, exclude=np.array([False, True]))
+    np.testing.assert_allclose(avg_x[[0, 2]], [2.0, 5.0])
+    assert np.isnan(avg_x[1])
+    assert metrics.fraction_within_band(np.array([1.0, 5.0, np.nan]), np.array([0.0, 0.0, 0.0]),
+                                        np.array([2.0, 2.0, 2.0])) == 0.5
+
+
+def test_paired_difference_by_hand_and_against_scipy():
+    a = np.array([3.0, 5.0, 4.0, 8.0])
+    b = np.array([2.0, 3.0, 1.0, 4.0])  # differences 1, 2, 3, 4
+    mean, lo, hi = metrics.paired_difference(a, b)
+    half = stats.t.ppf(0.975, 3) * np.std([1, 2, 3, 4], ddof=1) / 2.0  # 3.1824 · 1.2910 / √4 = 2.0542
+    assert mean == 2.5
+    assert (lo, hi) == pytest.approx((2.5 - half, 2.5 + half), rel=1e-12)
+    assert half == pytest.approx(2.0542, abs=1e-4)
+    ci = stats.ttest_rel(a, b).confidence_interval(0.95)
+    assert (lo, hi) == pytest.approx((ci.low, ci.high), rel=1e-12)
+
+
+def test_paired_difference_interval_covers_95_percent():
+    # 2000 pairs of 10 runs with a common run effect (large) and a true difference 0.3: the t-interval must cover
+    # 0.3 in 95 % of the trials; binomial sd 0.0049, tolerance 3 sd.
+    rng = np.random.default_rng(7)
+    common = rng.normal(0.0, 5.0, size=(2000, 10))
+    a = common + 0.3 + rng.normal(0.0, 1.0, size=(2000, 10))
+    b = common + rng.normal(0.0, 1.0, size=(2000, 10))
+    covered = [lo <= 0.3 <= hi for _m, lo, hi in (metrics.paired_difference(x, y) for x, y in zip(a, b))]
+    assert np.mean(covered) == pytest.approx(0.95, abs=0.015)
+
+
+def test_paired_rms_ratio():
+    rng = np.random.default_rng(0)
+    b = rng.uniform(0.5, 2.0, size=40)
+    # Exactly proportional runs: every resample has the same ratio, so the interval collapses onto it.
+    ratio, lo, hi = metrics.paired_rms_ratio(2.5 * b, b)
+    assert ratio == pytest.approx(2.5, rel=1e-12) and lo == pytest.approx(2.5) and hi == pytest.approx(2.5)
+    a = 2.0 * b * rng.uniform(0.7, 1.3, size=40)
+    ratio, lo, hi = metrics.paired_rms_ratio(a, b)
+    assert ratio == pytest.approx(np.sqrt(np.mean(a**2) / np.mean(b**2)), rel=1e-12)
+    assert lo < ratio < hi and hi - lo < 0.5  # per-run ratios spread ±30 % over 40 runs: a ±0.2-ish interval
+    assert metrics.paired_rms_ratio(a, b) == (ratio, lo, hi)  # the fixed seed makes it reproducible
