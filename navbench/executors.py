@@ -40,6 +40,7 @@ class UnitResult:
     error: str | None = None
     details: str = ""
     worker: str = ""
+    peak_rss_mb: float | None = None  #: the worker process's peak resident memory so far (its high-water mark)
 
 
 # -- one unit --------------------------------------------------------------------------------------------------------
@@ -103,10 +104,20 @@ def compute_unit(unit: WorkUnit, registry=None) -> UnitResult:
             "scenario_key": unit.scenario.key, "seed": unit.seed, "output_rate_hz": unit.output_rate_hz,
             "strategy_config": json.dumps(unit.strategy.to_dict(), sort_keys=True),
         })
-        return UnitResult(unit.cell_id, unit.runs, ds, time.perf_counter() - start, worker=worker)
+        return UnitResult(unit.cell_id, unit.runs, ds, time.perf_counter() - start, worker=worker,
+                          peak_rss_mb=_peak_rss_mb())
     except Exception as exc:  # isolate: a failing plugin fails its cell only
         return UnitResult(unit.cell_id, unit.runs, None, time.perf_counter() - start,
                           error=describe_failure(exc, unit, registry), details=traceback.format_exc(), worker=worker)
+
+
+def _peak_rss_mb() -> float | None:
+    """This process's peak resident set size in MB (``ru_maxrss``: KiB on Linux), or None where unavailable."""
+    try:
+        import resource
+    except ImportError:  # not on this platform
+        return None
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 # -- executors -------------------------------------------------------------------------------------------------------
@@ -418,7 +429,7 @@ def run_matrix(plan: MatrixPlan, store, executor, registry, progress: Progress |
                         progress.cell_done(failed=True)
                         progress.message(f"navbench matrix: FAILED {result.error}")
                     continue
-                store.write_chunk(cell, result.runs, result.dataset, result.compute_s)
+                store.write_chunk(cell, result.runs, result.dataset, result.compute_s, result.peak_rss_mb)
                 outcome.units_computed += 1
                 outcome.runs_computed += len(result.runs)
                 progress.advance(len(result.runs))

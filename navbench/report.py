@@ -419,7 +419,8 @@ def _duration_s(start: str | None, end: str | None) -> float:
         return float("nan")
 
 
-#: Manifest keys under which a peak memory may be recorded (the harness does not record one yet).
+#: Manifest keys under which a peak memory may be recorded (the harness records ``peak_rss_mb`` per cell: the largest
+#: worker high-water mark while computing it).
 PEAK_MEMORY_KEYS = ("peak_rss_mb", "peak_memory_mb", "max_rss_mb")
 
 

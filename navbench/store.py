@@ -249,7 +249,7 @@ class ResultStore:
         return len(self.chunk_runs_present(cell)) == len(self._plan.chunks())
 
     # -- writing -----------------------------------------------------------------------------------------------------
-    def write_chunk(self, cell, runs: tuple[int, ...], ds, compute_s: float) -> None:
+    def write_chunk(self, cell, runs: tuple[int, ...], ds, compute_s: float, peak_rss_mb: float | None = None) -> None:
         from navbench.results import write_atomic
 
         if ds.attrs.get("cell_hash") != cell.hash or tuple(int(r) for r in ds["run"].values) != tuple(runs):
@@ -260,6 +260,8 @@ class ResultStore:
         entry["started_at"] = entry["started_at"] or utc_now()
         entry["runs_done"] += len(runs)
         entry["compute_s"] = round(entry["compute_s"] + compute_s, 3)
+        if peak_rss_mb is not None:  # the largest worker high-water mark seen while computing this cell
+            entry["peak_rss_mb"] = round(max(entry.get("peak_rss_mb") or 0.0, peak_rss_mb), 1)
         computed = self.manifest["sessions"][-1]["units_computed"]
         computed[cell.id] = computed.get(cell.id, 0) + 1
         self.write_manifest()
