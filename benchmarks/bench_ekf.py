@@ -1,11 +1,12 @@
 """Cost of one EKF step (predict + one 9-row correlated update) per run, 18-state layout (15 base + ``omega``).
 
-Run:  OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/bench_ekf.py [--profile]
+Run:  OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/bench_ekf.py [--backend numba numpy] [--profile]
 
 The structure is the paper's: strapdown F (pos-vel I, vel-att, vel-bias_acc, att-bias_gyro), ``omega`` rows dense
 to vel, att, bias_gyro, omega; H of 9 rows on vel, att, bias_acc, bias_gyro, omega; M non-zero on vel and att rows.
-Prints µs per run-step at N = 1, 10, 100, 1000 and the machine (CPU, numpy, BLAS). Timing: best of several repeats
-of a block of steps (the minimum is the least disturbed by other processes on a shared machine).
+Prints µs per run-step at N = 1, 10, 100, 1000 for each backend (the numba kernels and the numpy reference path),
+the numba kernels' first-call (compile or cache-load) time, and the machine (CPU, numpy, numba, BLAS). Timing: best
+of several repeats of a block of steps (the minimum is the least disturbed by other processes on a shared machine).
 """
 
 from __future__ import annotations
@@ -91,17 +92,17 @@ def _best(fn, steps: int, repeats: int) -> float:
     return best / steps
 
 
-def time_steps(n_runs: int, steps: int, repeats: int) -> dict[str, float]:
+def time_steps(n_runs: int, steps: int, repeats: int, backend: str = "numba") -> dict[str, float]:
     """µs per run of a whole step (predict + update + reset), and of predict and update alone."""
     model, result, P0 = make_problem(n_runs)
-    ekf = ErrorStateEKF(LAYOUT, P0)
+    ekf = ErrorStateEKF(LAYOUT, P0, backend=backend)
 
     def step():
         ekf.predict(model, DT)
         ekf.update(result)
         ekf.reset()
 
-    step()  # builds and caches the plans and scratch arrays
+    step()  # builds and caches the plans and scratch arrays (and compiles or loads the kernels)
     out = {
         "step": _best(step, steps, repeats),
         "predict": _best(lambda: ekf.predict(model, DT), steps, repeats),
@@ -111,13 +112,23 @@ def time_steps(n_runs: int, steps: int, repeats: int) -> dict[str, float]:
     return {k: v / n_runs * 1e6 for k, v in out.items()}
 
 
+def first_call_s() -> float:
+    """Seconds of the first numba step in this process: the kernels' compile (cold cache) or cache load."""
+    model, result, P0 = make_problem(4)
+    t0 = time.perf_counter()
+    ekf = ErrorStateEKF(LAYOUT, P0, backend="numba")
+    ekf.predict(model, DT)
+    ekf.update(result)
+    return time.perf_counter() - t0
+
+
 def time_dense_predict(n_runs: int, steps: int, repeats: int) -> dict[str, float]:
     """µs per run of the dense alternative (Φ, Qd by the same series, then ΦPΦᵀ + Qd) against the block predict.
 
     The dense timing starts from ready dense F and Qc (no assembly), which favours it.
     """
     model, _, P0 = make_problem(n_runs)
-    ekf = ErrorStateEKF(LAYOUT, P0)
+    ekf = ErrorStateEKF(LAYOUT, P0, backend="numpy")
     F, Qc = model_to_dense(model, LAYOUT, n_runs)
     x, P = ekf.x.copy(), ekf.P.copy()
     dense = _best(lambda: predict_dense(x, P, *discretize_taylor(F, Qc, DT)), steps, repeats)
@@ -137,9 +148,15 @@ def machine() -> str:
         np.show_config()
     blas = next((line.strip() for line in buf.getvalue().splitlines() if "openblas configuration" in line), "")
     env = {k: os.environ.get(k) for k in ("OPENBLAS_NUM_THREADS", "OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE")}
+    try:
+        import numba
+
+        jit = f"numba {numba.__version__} (LLVM target {numba.config.CPU_NAME or 'host'})"
+    except ImportError:
+        jit = "numba not installed"
     return (
         f"CPU: {cpu} ({os.cpu_count()} logical cores) · Python {platform.python_version()} · numpy {np.__version__}"
-        f"\nBLAS: {blas or 'see numpy.show_config()'} · env {env}"
+        f" · {jit}\nBLAS: {blas or 'see numpy.show_config()'} · env {env}"
     )
 
 
@@ -148,20 +165,28 @@ def main() -> None:
     parser.add_argument("--profile", action="store_true", help="cProfile the N=100 case instead")
     parser.add_argument("--compare-dense", action="store_true", help="also time the dense predict")
     parser.add_argument("--runs", type=int, nargs="*", default=[1, 10, 100, 1000])
+    parser.add_argument("--backend", nargs="*", default=["numba", "numpy"], choices=["numba", "numpy"])
     args = parser.parse_args()
     print(machine())
+    if "numba" in args.backend:
+        print(f"numba kernels, first step in this process: {first_call_s():.2f} s (compile, or load from cache)")
     if args.profile:
         import cProfile
         import pstats
 
-        cProfile.runctx("time_steps(100, 300, 1)", globals(), {"time_steps": time_steps}, "/tmp/bench_ekf.prof")
+        cProfile.runctx(
+            "time_steps(100, 300, 1, backend)", globals(), {"time_steps": time_steps, "backend": args.backend[0]},
+            "/tmp/bench_ekf.prof",
+        )
         pstats.Stats("/tmp/bench_ekf.prof").sort_stats("tottime").print_stats(25)
         return
-    print(f"{'N':>6} {'step':>8} {'predict':>8} {'update':>8}   µs per run (step = predict + 9-row update + reset)")
-    for n_runs in args.runs:
-        steps = min(2000, max(20, 20000 // n_runs))
-        t = time_steps(n_runs, steps, 5)
-        print(f"{n_runs:>6} {t['step']:>8.2f} {t['predict']:>8.2f} {t['update']:>8.2f}")
+    print(f"{'backend':>8} {'N':>6} {'step':>8} {'predict':>8} {'update':>8}   µs per run (step = predict + 9-row "
+          "update + reset)")  # fmt: skip
+    for backend in args.backend:
+        for n_runs in args.runs:
+            steps = min(2000, max(20, 20000 // n_runs))
+            t = time_steps(n_runs, steps, 5, backend)
+            print(f"{backend:>8} {n_runs:>6} {t['step']:>8.2f} {t['predict']:>8.2f} {t['update']:>8.2f}")
     if args.compare_dense:
         print(f"{'N':>6} {'dense':>8} {'block':>8}   µs per run, predict only")
         for n_runs in args.runs:

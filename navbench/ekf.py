@@ -32,17 +32,27 @@ block form is 1.3-3x faster at N ≥ 100 runs (``benchmarks/ekf.md``).
 Update. ``S = LLᵀ`` by LAPACK's batched Cholesky; with ``W = L⁻¹(PHᵀ + M)ᵀ`` the gain step is
 ``x += Wᵀ(L⁻¹ν)``, ``P −= WᵀW``, ``NIS = |L⁻¹ν|²``: S⁻¹ is never formed and the decrement is PSD.
 
+Backends. ``ErrorStateEKF(..., backend="numba")`` (the default when numba imports) runs predict and update as two
+compiled kernels (:mod:`navbench._ekf_kernels`) that work through the runs in groups of a few tens, runs-last inside
+a group so that every operation is one SIMD loop over runs, on element-level sparsity patterns worked out once per
+block structure; ``backend="numpy"`` is the reference path described above, which the tests hold the kernels to
+(1e-12 relative). Both share the plans, the screens and the divergence rules; the periodic Cholesky test of P is
+numpy in both. ``benchmarks/ekf.md`` has the timings and the kernels' compile (first call) cost.
+
 Divergence. A run whose ``x`` or ``P`` would become non-finite or lose a variance (checked on every predict and
 update before anything is written, cheap), whose innovation covariance ``S`` is not positive definite, or whose
 ``P`` fails a Cholesky test of its correlation matrix (every ``pd_check_every`` predicts, default 50 = 1 s at
 50 Hz: the test costs about half a predict) is flagged in :attr:`ErrorStateEKF.diverged` and frozen at its last good
-``x, P``; the rest of the batch goes on. Nothing raises because one run diverged.
+``x, P``; the rest of the batch goes on. Nothing raises because one run diverged. A chi-square gate rejects a run
+only for a well-defined NIS (finite ν, S positive definite) above it; an ill-defined one is a divergence, as without
+a gate.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 import scipy.linalg
@@ -529,6 +539,187 @@ class _UpdatePlan:
         nu = z - np.einsum("nmk,nk->nm", Hs, x[:, h.sel]) if x.any() else z.copy()
         return C, S, nu
 
+    def run_kernel(self, kernel, x, P, diverged, result: AidingResult) -> UpdateStats:
+        """The numba backend's update of all runs at once: H and M packed onto the indices h, g, then one kernel."""
+        z = _c_array(result.z, np.float64, 2)
+        n_runs, m = z.shape
+        if n_runs != len(x):  # the kernel does not check bounds
+            raise ValueError(f"aiding result of {n_runs} runs for a filter of {len(x)}")
+        pack = _kernels().pack_cols
+        Hs = self.ws("H", (n_runs, m, self.h.size))  # zeroed once; the same slots are rewritten every step
+        for name, cols in self.h_slots:
+            pack(Hs, _c_array(result.H[name], np.float64, 3, (n_runs, m, cols.stop - cols.start)), cols.start)
+        Ms = self.ws("M", (n_runs, self.g.size, m))
+        for name, rows in self.g_slots:
+            Ms[:, rows, :] = result.cross_cov[name]  # whole rows of m: numpy's copy is fast here
+        R = _c_array(result.R, np.float64, 3, (n_runs, m, m))
+        valid = _c_array(result.valid, np.bool_, 1, (n_runs,))
+        nu, S, nis = np.empty((n_runs, m)), np.empty((n_runs, m, m)), np.empty(n_runs)
+        applied, gated = np.empty(n_runs, bool), np.empty(n_runs, bool)
+        n, lanes = P.shape[1], _lanes(n_runs)
+        ws = self.ws
+        scratch = (ws("k_nn", (2, n, n, lanes)), ws("k_mm", (4, m, m, lanes)), ws("k_h", (m, self.h.size, lanes)),
+                   ws("k_m", (self.g.size, m, lanes)), ws("k_c", (n, m, lanes)), ws("k_w", (m, n, lanes)))  # fmt: skip
+        kernel(x, P, diverged, valid, z, Hs, self.h.idx, R, Ms, self.g.idx, self.hg_in_h.idx, self.hg_in_g.idx,
+               float(result.gate), NEG_VAR_TOL, nu, S, nis, applied, gated, *scratch)  # fmt: skip
+        return UpdateStats(innovation=nu, S=S, nis=nis, applied=applied, gated=gated)
+
+
+def _c_array(arr, dtype, ndim: int, shape: tuple[int, ...] | None = None) -> np.ndarray:
+    """``arr`` as a C-contiguous, writable ``dtype`` array of ``ndim`` dimensions, broadcast to ``shape`` if given:
+    one compiled signature per kernel. The common case (already so) is checked first: the general path costs
+    ~10 µs per call."""
+    if (
+        type(arr) is np.ndarray
+        and arr.dtype == dtype
+        and arr.ndim == ndim
+        and arr.flags.c_contiguous
+        and arr.flags.writeable
+        and (shape is None or arr.shape == shape)
+    ):
+        return arr
+    arr = np.asarray(arr, dtype)
+    if shape is not None:
+        arr = np.broadcast_to(arr, shape)
+    return np.require(arr, dtype, ("C", "W"))
+
+
+def _csr(pattern: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Row pointers (n + 1,) and column indices (nnz,) of a boolean pattern (n, k)."""
+    rows, cols = np.nonzero(pattern)
+    ptr = np.zeros(pattern.shape[0] + 1, np.intp)
+    np.cumsum(np.bincount(rows, minlength=pattern.shape[0]), out=ptr[1:])
+    return ptr, cols.astype(np.intp)
+
+
+class _KernelPredictPlan:
+    """The numba backend's predict: F, G, psd blocks packed runs-last, plus the element-level patterns.
+
+    Packing is one compiled copy per block (unbatched blocks broadcast); the kernel scatters the packs into
+    ``A = F dt`` and ``Gh = G sqrt(psd dt/3)`` and walks the CSR patterns of A, Ψ = Φ − I (A's plus the fill-in of
+    A², A³, worked out here once) and Gh, and the non-zero column range of every row it reads, so that zero blocks
+    cost nothing.
+    """
+
+    def __init__(self, layout: ErrorLayout, model: ErrorModel):
+        slices, n = _block_slices(layout)
+        noise, n_noise = {}, 0
+        for name, value in model.psd.items():
+            noise[name] = slice(n_noise, n_noise + np.shape(value)[-1])
+            n_noise += np.shape(value)[-1]
+        self.n, self.n_noise = n, n_noise
+        self.psd_slots = list(noise.items())
+        self.f_slots, (self.f_row, self.f_col, self.f_src), self.f_size = self._pack(model.F, slices, slices)
+        self.g_slots, (self.g_row, self.g_col, self.g_src), self.g_size = self._pack(model.G, slices, noise)
+        # (0/1/2 = F/G/psd, key, first entry in its pack, block shape) of every block.
+        self._pack_slots = [(0, key, off, (nr, nc)) for key, off, nr, nc in self.f_slots]
+        self._pack_slots += [(1, key, off, (nr, nc)) for key, off, nr, nc in self.g_slots]
+        self._pack_slots += [(2, name, sl.start, (sl.stop - sl.start, 1)) for name, sl in self.psd_slots]
+        a = np.zeros((n, n), bool)
+        a[self.f_row, self.f_col] = True
+        t = a | (a.astype(int) @ a.astype(int) > 0)
+        psi = a | (a.astype(int) @ t.astype(int) > 0)
+        gh = np.zeros((n, n_noise), bool)
+        gh[self.g_row, self.g_col] = True
+        qt = gh.astype(int) @ gh.T.astype(int) > 0
+        spans = np.zeros((5, 2, max(n, n_noise)), np.intp)  # [lo, hi) of the non-zero columns of each row
+        for s, pat in enumerate((a, t, gh.T, qt, np.ones((n, n), bool))):
+            rows = np.flatnonzero(pat.any(axis=1))  # empty rows keep [0, 0)
+            spans[s, 0, rows] = pat[rows].argmax(axis=1)
+            spans[s, 1, rows] = pat.shape[1] - pat[rows, ::-1].argmax(axis=1)
+        self.patterns = (*_csr(a), *_csr(psi), *_csr(gh), spans)
+        self._packs: dict[int, tuple] = {}
+
+    @staticmethod
+    def _pack(blocks, row_slices, col_slices):
+        """Slots ``(key, offset, rows, cols)`` and the entry maps ``(row, col, offset)`` of blocks packed row-major."""
+        slots, maps, offset = [], ([], [], []), 0
+        for key in blocks:
+            rows, cols = row_slices[key[0]], col_slices[key[1]]
+            nr, nc = rows.stop - rows.start, cols.stop - cols.start
+            slots.append((key, offset, nr, nc))
+            ii, jj = np.meshgrid(np.arange(rows.start, rows.stop), np.arange(cols.start, cols.stop), indexing="ij")
+            for lst, vals in zip(maps, (ii, jj, offset + np.arange(nr * nc).reshape(nr, nc))):
+                lst.extend(vals.ravel().tolist())
+            offset += nr * nc
+        return slots, tuple(np.asarray(v, np.intp) for v in maps), offset
+
+    def _buffers(self, n_runs: int):
+        """Runs-last pack arrays ``(entries, N_pad)`` (N_pad: whole groups of runs, zero padding) and the kernel's
+        scratch, built once per run count."""
+        packs = self._packs.get(n_runs)
+        if packs is None:
+            n, lanes = self.n, _lanes(n_runs)
+            n_pad = -(-n_runs // lanes) * lanes
+            f_pack, g_pack = np.zeros((self.f_size, n_pad)), np.zeros((self.g_size, n_pad))
+            psd_pack = np.zeros((self.n_noise, n_pad))
+            # Kernel scratch, zeroed once: A's and Gh's entries off the pattern are never written.
+            scratch = (np.zeros((9, n, n, lanes)), np.zeros((n, self.n_noise, lanes)),
+                       np.zeros((self.n_noise, n, lanes)))  # fmt: skip
+            packs = self._packs[n_runs] = (f_pack, g_pack, psd_pack, scratch)
+        return packs
+
+    def run(self, kernel, x, P, diverged, model: ErrorModel, dt: float) -> None:
+        f_pack, g_pack, psd_pack, scratch = self._buffers(x.shape[0])
+        pack = _kernels().pack_runs_last
+        packs = (f_pack, g_pack, psd_pack)
+        for which, key, start, shape in self._pack_slots:
+            value = (model.F, model.G, model.psd)[which][key]
+            if not (type(value) is np.ndarray and value.dtype == np.float64 and value.flags.c_contiguous):
+                value = np.array(value, float)  # one compiled signature (broadcast views would add more)
+            if which == 2:  # a PSD (N, s) or (s,): as (N, s, 1) or (s, 1)
+                value = value[..., None]
+            # The kernel does not check bounds: a block of the wrong shape would write outside its slot.
+            if value.shape[-2:] != shape or value.ndim not in (2, 3) or (value.ndim == 3 and len(value) != len(x)):
+                raise ValueError(f"error-model block {key!r} has shape {value.shape} for {len(x)} runs of {shape}")
+            pack(packs[which], start, value)
+        kernel(x, P, diverged, f_pack, self.f_row, self.f_col, self.f_src, g_pack, self.g_row, self.g_col,
+               self.g_src, psd_pack, *self.patterns, float(dt), NEG_VAR_TOL, *scratch)  # fmt: skip
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Backend choice
+# ----------------------------------------------------------------------------------------------------------------
+
+#: Backend of filters built without ``backend=``: ``"numba"``, ``"numpy"``, or None (numba when it imports).
+DEFAULT_BACKEND: str | None = None
+
+# Runs per group in the kernels: a run-time argument (the scratch arrays' last axis) on purpose: with a compile-time
+# trip count LLVM unrolls the lane loops fully, and numba keeps the SLP vectorizer (which would then be needed) off.
+#: Relative cost per lane of a group of ``lanes`` runs, ``1 + LANE_OVERHEAD / lanes`` (fitted to the measurements
+#: in ``benchmarks/ekf.md``): short lane loops pay their loop and alias-check overhead on fewer runs.
+LANE_OVERHEAD = 5.0
+#: Largest group: the predict's scratch, 11 (n, n, lanes) arrays, must stay in L2 (1.1 MB at n = 18, 48 lanes).
+MAX_LANES = 48
+
+
+@lru_cache(maxsize=256)
+def _lanes(n_runs: int) -> int:
+    """The group size (a multiple of 4, one AVX2 register) that computes ``n_runs`` cheapest, padding included."""
+    return min(range(4, MAX_LANES + 1, 4), key=lambda lanes: -(-n_runs // lanes) * (lanes + LANE_OVERHEAD))
+
+_KERNELS: list = []  # [module or None] once the numba import has been tried
+
+
+def _kernels():
+    """:mod:`navbench._ekf_kernels`, imported on first use (numba's import costs ~0.3 s), or None without numba."""
+    if not _KERNELS:
+        try:
+            from navbench import _ekf_kernels
+        except ImportError:
+            _ekf_kernels = None
+        _KERNELS.append(_ekf_kernels)
+    return _KERNELS[0]
+
+
+def _resolve_backend(backend: str | None) -> str:
+    backend = backend or DEFAULT_BACKEND or ("numba" if _kernels() is not None else "numpy")
+    if backend not in ("numba", "numpy"):
+        raise ValueError(f"unknown EKF backend {backend!r}: 'numba' or 'numpy'")
+    if backend == "numba" and _kernels() is None:
+        raise ImportError("the 'numba' EKF backend needs numba (pip install 'numba>=0.59')")
+    return backend
+
 
 def _model_runs(model: ErrorModel, runs: slice, n_runs: int) -> ErrorModel:
     """The chunk ``runs`` of a model: F, G blocks are batched when 3-D, PSDs when 2-D (views, no copies)."""
@@ -566,12 +757,24 @@ class ErrorStateEKF:
     x (N, n) error estimate (zero after :meth:`reset`) · P (N, n, n) · diverged (N,) bool (frozen runs).
     ``x`` and ``P`` are updated in place (no allocation per step): copy what you want to keep.
     pd_check_every: predicts between Cholesky tests of P (0: never; the sign and finiteness tests run every step).
-    chunk_runs: runs stepped together (0: all); ~128 keeps one chunk's ~30 kB/run of scratch arrays in L2.
+    chunk_runs: runs stepped together by the numpy backend (0: all); ~128 keeps one chunk's ~30 kB/run of scratch
+    arrays in L2 (the numba kernels work one run at a time and ignore it).
+    backend: ``"numba"`` (compiled per-run kernels, :mod:`navbench._ekf_kernels`) or ``"numpy"`` (the reference
+    path); ``None`` takes :data:`DEFAULT_BACKEND`, else numba when it imports. Both give the same results to rounding.
     """
 
     def __init__(
-        self, layout: ErrorLayout, P0, n_runs: int | None = None, *, pd_check_every: int = 50, chunk_runs: int = 128
+        self,
+        layout: ErrorLayout,
+        P0,
+        n_runs: int | None = None,
+        *,
+        pd_check_every: int = 50,
+        chunk_runs: int = 128,
+        backend: str | None = None,
     ):
+        self.backend = _resolve_backend(backend)
+        self._kernels = _kernels() if self.backend == "numba" else None
         self.layout = layout
         if isinstance(P0, Mapping):
             blocks = {(k, k) if isinstance(k, str) else k: v for k, v in P0.items()}
@@ -606,10 +809,16 @@ class ErrorStateEKF:
             model = merge_models(model)
         key = (tuple(model.F), tuple(model.G), tuple(model.psd))
         plan = self._predict_plans.get(key)
-        if plan is None:
-            plan = self._predict_plans[key] = _PredictPlan(self.layout, model)
-        for runs in self._chunks():
-            self._predict_chunk(plan, _model_runs(model, runs, self.n_runs), dt, runs)
+        if self._kernels is not None:
+            if plan is None:
+                plan = self._predict_plans[key] = _KernelPredictPlan(self.layout, model)
+            self._own_arrays()
+            plan.run(self._kernels.predict, self.x, self.P, self.diverged, model, dt)
+        else:
+            if plan is None:
+                plan = self._predict_plans[key] = _PredictPlan(self.layout, model)
+            for runs in self._chunks():
+                self._predict_chunk(plan, _model_runs(model, runs, self.n_runs), dt, runs)
         self._n_predicts += 1
         if self.pd_check_every and self._n_predicts % self.pd_check_every == 0:
             self._check_pd()
@@ -645,6 +854,9 @@ class ErrorStateEKF:
         plan = self._update_plans.get(key)
         if plan is None:
             plan = self._update_plans[key] = _UpdatePlan(self.layout, *key)
+        if self._kernels is not None:
+            self._own_arrays()
+            return plan.run_kernel(self._kernels.update, self.x, self.P, self.diverged, result)
         parts = [self._update_chunk(plan, _result_runs(result, runs, self.n_runs), runs) for runs in self._chunks()]
         if len(parts) == 1:
             return parts[0]
@@ -657,13 +869,14 @@ class ErrorStateEKF:
         with np.errstate(invalid="ignore", over="ignore"):
             C, S, nu = plan.innovation_terms(x, P, result)
             if np.isfinite(result.gate) and active.any():
-                # Chi-square innovation gate: only paid for when a source asks for it.
-                nis_pre = np.full(x.shape[0], np.inf)
+                # Chi-square innovation gate: only paid for when a source asks for it. Only a well-defined NIS
+                # (finite ν, S positive definite) above the gate rejects; anything else goes on and fails as a
+                # divergence in _apply_gain, as it would without a gate.
                 ok = active & np.isfinite(nu).all(axis=1)
                 if ok.any():
-                    sol = np.linalg.solve(S[ok], nu[ok][..., None])[..., 0]
-                    nis_pre[ok] = np.einsum("ni,ni->n", nu[ok], sol)
-                gated = ok & ~(nis_pre <= result.gate)
+                    L, pd = _cholesky(S[ok])
+                    w_nu = np.einsum("nij,nj->ni", _tril_inv(L)[0], nu[ok])
+                    gated[ok] = pd & (np.einsum("ni,ni->n", w_nu, w_nu) > result.gate)
                 active = active & ~gated
             if active.any():
                 nis, applied, failed = _apply_gain(x, P, C, S, nu, active, plan.ws)
@@ -671,6 +884,14 @@ class ErrorStateEKF:
             else:
                 nis, applied = np.full(x.shape[0], np.nan), active
         return _stats(nu, S, nis, applied, gated)
+
+    def _own_arrays(self) -> None:
+        """The kernels write ``x, P, diverged`` in place and need them C-contiguous and writable (a caller may have
+        rebound one, e.g. ``ekf.P = P.copy()`` of a transposed view): re-own them if not, once."""
+        for name, dtype in (("x", np.float64), ("P", np.float64), ("diverged", np.bool_)):
+            arr = getattr(self, name)
+            if not (arr.flags.c_contiguous and arr.flags.writeable and arr.dtype == dtype):
+                setattr(self, name, np.array(arr, dtype=dtype, order="C"))
 
     def _chunks(self) -> list[slice]:
         """Runs are stepped in chunks of about ``chunk_runs`` so that one chunk's scratch arrays stay in cache."""

@@ -9,6 +9,7 @@ from filterpy.common import van_loan_discretization
 from filterpy.kalman import KalmanFilter
 from scipy.spatial.transform import Rotation
 
+import navbench.ekf as ekf_module
 from navbench.ekf import (
     ErrorStateEKF,
     blocks_to_dense,
@@ -26,6 +27,20 @@ from navbench.so3 import skew
 
 LAYOUT18 = ErrorLayout().extended((("omega", 3),))
 DT = 0.02  # s, the paper's filter interval (50 Hz)
+
+try:
+    import numba  # noqa: F401
+
+    BACKENDS = ("numpy", "numba")
+except ImportError:  # the package works without numba; its backend's tests are skipped
+    BACKENDS = ("numpy",)
+
+
+@pytest.fixture(params=BACKENDS)
+def backend(request, monkeypatch):
+    """Run a test with every filter built on the given backend (through the module default)."""
+    monkeypatch.setattr(ekf_module, "DEFAULT_BACKEND", request.param)
+    return request.param
 
 
 def assert_rel(actual, desired, rel, err_msg=""):
@@ -141,6 +156,7 @@ def test_update_dense_matches_filterpy(correlated):
         assert abs(stats.nis[run] - nis) <= 1e-10 * nis
 
 
+@pytest.mark.usefixtures("backend")
 def test_block_update_matches_filterpy_correlated():
     """The filter's block-form update (H, M as blocks; m = 9 rows) equals filterpy's dense update_correlated."""
     n_runs, m = 6, 9
@@ -237,6 +253,7 @@ def _dense_predict_reference(ekf, model, dt):
     return predict_dense(ekf.x, ekf.P, *discretize_taylor(F, Qc, dt))
 
 
+@pytest.mark.usefixtures("backend")
 def test_block_predict_equals_dense_predict_ins():
     n_runs = 9
     model = ins_model(n_runs)
@@ -249,6 +266,7 @@ def test_block_predict_equals_dense_predict_ins():
     assert np.array_equal(ekf.P, ekf.P.transpose(0, 2, 1))  # exactly symmetric by construction
 
 
+@pytest.mark.usefixtures("backend")
 def test_block_predict_equals_dense_predict_mixed_block_sizes():
     """Blocks of sizes 1, 2, 4, 3, with F columns and G rows that are not contiguous, split noises, unbatched and
     batched blocks, and a model given as two parts (propagator rows + an aiding source's extra rows)."""
@@ -276,6 +294,7 @@ def test_block_predict_equals_dense_predict_mixed_block_sizes():
     assert not ekf.diverged.any()
 
 
+@pytest.mark.usefixtures("backend")
 def test_random_walk_only_and_noise_free_models():
     """Closed forms: with F = 0, P grows by exactly Qc dt; with no noise, P ← ΦPΦᵀ."""
     layout = ErrorLayout((("a", 2), ("b", 3)))
@@ -342,6 +361,7 @@ def _cycles(ekf, models, results, n_steps=6):
     return out
 
 
+@pytest.mark.usefixtures("backend")
 @pytest.mark.parametrize("chunk_runs", [0, 16])
 def test_batch_independence(chunk_runs):
     """Run 17 alone equals run 17 inside a batch of 65, stepped whole or in chunks of ~16 runs."""
@@ -363,6 +383,7 @@ def test_batch_independence(chunk_runs):
             assert abs(s_f.nis[run[0]] - s_a.nis[0]) <= 1e-12 * s_a.nis[0]
 
 
+@pytest.mark.usefixtures("backend")
 def test_invalid_runs_are_untouched():
     n_runs = 5
     ekf = ErrorStateEKF(LAYOUT18, ins_P0(n_runs))
@@ -396,6 +417,7 @@ def _run_with_bad(n_runs, bad_run, corrupt):
     return ekf, history
 
 
+@pytest.mark.usefixtures("backend")
 @pytest.mark.parametrize("kind", ["nan_measurement", "negative_variance"])
 def test_divergent_run_is_flagged_frozen_and_isolated(kind):
     n_runs, bad, bad_step = 6, 2, 2
@@ -424,6 +446,7 @@ def test_divergent_run_is_flagged_frozen_and_isolated(kind):
         assert np.array_equal(P[others], P_c[others]) and np.array_equal(x[others], x_c[others])
 
 
+@pytest.mark.usefixtures("backend")
 def test_nan_in_error_model_freezes_only_that_run():
     n_runs, bad = 5, 3
     model, clean = ins_model(n_runs), ins_model(n_runs)
@@ -441,6 +464,7 @@ def test_nan_in_error_model_freezes_only_that_run():
     assert np.array_equal(ekf.P[bad], P_before[bad])
 
 
+@pytest.mark.usefixtures("backend")
 def test_negative_initial_variance_is_flagged_at_construction():
     P0 = ins_P0(3)
     P0[1, 5, 5] = -1.0
@@ -451,6 +475,7 @@ def test_negative_initial_variance_is_flagged_at_construction():
     assert np.array_equal(ekf.P[1], P_bad)
 
 
+@pytest.mark.usefixtures("backend")
 def test_periodic_cholesky_check_flags_indefinite_P():
     """A P with positive variances but a correlation above one is caught by the Cholesky test, not the sign test."""
     n_runs = 4
@@ -467,6 +492,7 @@ def test_periodic_cholesky_check_flags_indefinite_P():
     assert ekf2.diverged.tolist() == [False, False, False, True]
 
 
+@pytest.mark.usefixtures("backend")
 def test_reset_returns_blocks_and_zeroes_x():
     n_runs = 3
     ekf = ErrorStateEKF(LAYOUT18, ins_P0(n_runs))
@@ -479,6 +505,7 @@ def test_reset_returns_blocks_and_zeroes_x():
     assert not ekf.x.any()
 
 
+@pytest.mark.usefixtures("backend")
 def test_block_P0_and_all_invalid_update():
     n_runs = 2
     P0 = {"pos": np.eye(3) * 25, "vel": np.eye(3) * 0.25, "att": np.eye(3) * 1e-4, "bias_acc": np.eye(3) * 0.01,
@@ -490,6 +517,7 @@ def test_block_P0_and_all_invalid_update():
     assert np.array_equal(ekf.P, P_before) and np.isnan(stats.nis).all() and not stats.applied.any()
 
 
+@pytest.mark.usefixtures("backend")
 def test_chi_square_gate_rejects_only_the_outlier():
     """A gate at the 99.9 % chi-square quantile rejects a 50σ residual and leaves the other runs' update unchanged."""
     from scipy.stats import chi2
@@ -515,3 +543,151 @@ def test_chi_square_gate_rejects_only_the_outlier():
     keep = [0, 1, 3]
     np.testing.assert_allclose(gated_filter.P[keep], plain.P[keep], rtol=0, atol=1e-15)
     np.testing.assert_allclose(gated_filter.x[keep], plain.x[keep], rtol=0, atol=1e-15)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Backends: the numba kernels against the numpy reference path
+# ---------------------------------------------------------------------------------------------------------------
+
+needs_numba = pytest.mark.skipif("numba" not in BACKENDS, reason="numba is not installed")
+MIXED = ErrorLayout((("a", 1), ("b", 2), ("c", 3), ("d", 4), ("e", 3)))
+
+
+def _mixed_models(n_runs, seed):
+    """Two random models on blocks of sizes 1-4 (batched and unbatched blocks and PSDs, a noise driving two row
+    blocks), one given as two parts, plus a copy of the first with a NaN in run 3 (a blown-up error model)."""
+    rng = np.random.default_rng(seed)
+    sizes = dict(MIXED.blocks)
+
+    def blk(row, col, batched, scale=0.5):
+        shape = (sizes[row], sizes.get(col, 0) or col)
+        return rng.normal(0, scale, ((n_runs,) if batched else ()) + shape)
+
+    models = []
+    for _ in range(2):
+        base = ErrorModel(
+            F={("a", "b"): blk("a", "b", False), ("b", "d"): blk("b", "d", True), ("d", "a"): blk("d", "a", True),
+               ("c", "c"): blk("c", "c", True), ("c", "e"): blk("c", "e", False), ("e", "d"): blk("e", "d", True)},
+            G={("b", "w1"): blk("b", 2, False), ("d", "w2"): blk("d", 3, True), ("c", "w2"): blk("c", 3, True)},
+            psd={"w1": rng.uniform(0.1, 1, 2), "w2": rng.uniform(0.1, 1, (n_runs, 3))},
+        )
+        extra = ErrorModel(F={("e", "e"): blk("e", "e", True) - np.eye(3)}, G={("e", "w3"): blk("e", 1, False)},
+                           psd={"w3": np.array([0.2])})
+        models.append([base, extra])
+    bad = merge_models(models[0])
+    bad.F["e", "d"] = bad.F["e", "d"].copy()
+    bad.F["e", "d"][3, 1, 2] = np.nan
+    return models + [bad]
+
+
+def _mixed_results(n_runs, seed):
+    """Three sources: correlated (m = 7, H on four blocks, M on two, one shared), plain (m = 1 on the size-1 block)
+    and gated (m = 4; runs 2 and 9 are 1e6σ outliers far above the 99.9 % gate, the others far below it)."""
+    from scipy.stats import chi2
+
+    rng = np.random.default_rng(seed)
+    sizes = dict(MIXED.blocks)
+    valid = rng.uniform(size=n_runs) > 0.2
+    corr = AidingResult(
+        z=rng.normal(0, 1, (n_runs, 7)), H={k: rng.normal(0, 1, (n_runs, 7, sizes[k])) for k in ("a", "c", "d", "e")},
+        R=random_spd(rng, n_runs, 7, cond=100) + np.eye(7),
+        valid=valid, cross_cov={k: 0.05 * rng.normal(0, 1, (n_runs, sizes[k], 7)) for k in ("b", "d")},
+    )
+    plain = AidingResult(z=rng.normal(0, 1, (n_runs, 1)), H={"a": rng.normal(0, 1, (n_runs, 1, 1))},
+                         R=np.full((n_runs, 1, 1), 0.5), valid=np.ones(n_runs, bool))
+    z = 1e-3 * rng.normal(0, 1, (n_runs, 4))
+    z[[2, 9]] = 1e6
+    gated = AidingResult(z=z, H={"b": rng.normal(0, 1, (n_runs, 4, 2)), "d": rng.normal(0, 1, (n_runs, 4, 4))},
+                         R=random_spd(rng, n_runs, 4, cond=10), valid=~valid | (np.arange(n_runs) % 3 == 0),
+                         gate=chi2.ppf(0.999, 4))
+    return [corr, plain, gated]
+
+
+def _drive(backend, n_runs=23, n_steps=6, seed=40):
+    """Cycles of predict (alternating models; the NaN model at step 2), three updates and a reset; at step 4 the
+    correlated source gets a negative variance in run 5 (S not PD) and a NaN residual in a valid run 7."""
+    models = _mixed_models(n_runs, seed)
+    rng = np.random.default_rng(seed + 1)
+    ekf = ErrorStateEKF(MIXED, random_spd(rng, n_runs, MIXED.size, cond=1e3), backend=backend, pd_check_every=4)
+    ekf.x[:] = rng.normal(0, 0.1, ekf.x.shape)  # a non-zero x before the first predict: Φx is exercised
+    history = []
+    for step in range(n_steps):
+        ekf.predict(models[2] if step == 2 else models[step % 2], 0.05)
+        history.append(("predict", ekf.x.copy(), ekf.P.copy(), ekf.diverged.copy(), None))
+        results = _mixed_results(n_runs, seed + 10 * step)
+        if step == 4:
+            results[0].R[5, 2, 2] = -50.0
+            results[0].valid[7] = True
+            results[0].z[7, 1] = np.nan
+        for res in results:
+            stats = ekf.update(res)
+            history.append(("update", ekf.x.copy(), ekf.P.copy(), ekf.diverged.copy(), stats))
+        dx = ekf.reset()
+        history.append(("reset", np.concatenate(list(dx.values()), axis=1), ekf.P.copy(), ekf.diverged.copy(), None))
+    return history
+
+
+@needs_numba
+def test_backends_agree_on_random_mixed_problems():
+    """Blocks of sizes 1-4, masks, gating, divergence (NaN model, S not PD, NaN residual): the numba kernels give
+    the numpy path's x, P, statistics and flags."""
+    ref, fast = _drive("numpy"), _drive("numba")
+    assert ref[-1][3].sum() >= 3  # runs 3, 5, 7 diverged along the way: the freeze paths ran
+    gated_any = False
+    for (what, x_r, P_r, div_r, st_r), (_, x_f, P_f, div_f, st_f) in zip(ref, fast):
+        assert np.array_equal(div_r, div_f), what
+        # 1e-12 relative: the same formulas summed in another order (and LAPACK's Cholesky against the kernel's);
+        # P's condition ≤ ~1e4 here, so the differences stay at a few hundred ulps.
+        assert_rel(x_f + 1.0, x_r + 1.0, 1e-12, what)  # + 1: x is often exactly zero (after a reset)
+        assert_rel(P_f, P_r, 1e-12, what)
+        if st_r is not None:
+            assert np.array_equal(st_r.applied, st_f.applied) and np.array_equal(st_r.gated, st_f.gated)
+            gated_any |= st_r.gated.any()
+            for field in ("innovation", "S", "nis"):
+                a, b = getattr(st_f, field), getattr(st_r, field)
+                assert np.array_equal(np.isnan(a), np.isnan(b)), field
+                ok = ~np.isnan(b)
+                np.testing.assert_allclose(a[ok], b[ok], rtol=1e-12, atol=1e-12 * np.abs(b[ok]).max(), err_msg=field)
+    assert gated_any
+
+
+@needs_numba
+@pytest.mark.parametrize("n_runs", [1, 37, 130])
+def test_backends_agree_on_ins_layout(n_runs):
+    """The 18-state INS + omega problem at run counts that leave a short last group of lanes (and N = 1)."""
+    models = [ins_model(n_runs, seed=s) for s in (0, 1)]
+    results = [aiding_result(n_runs, 9, seed=50 + s, valid=np.arange(n_runs) % 4 != 1) for s in range(4)]
+    out = {}
+    for backend in ("numpy", "numba"):
+        ekf = ErrorStateEKF(LAYOUT18, ins_P0(n_runs), backend=backend)
+        hist = []
+        for step in range(4):
+            ekf.predict(models[step % 2], DT)
+            stats = ekf.update(results[step])
+            hist.append((ekf.x.copy(), ekf.P.copy(), stats.nis))
+            ekf.reset()
+        out[backend] = hist
+    for (x_r, P_r, nis_r), (x_f, P_f, nis_f) in zip(out["numpy"], out["numba"]):
+        assert_rel(P_f, P_r, 1e-12)  # 1e-12: as above; P spans 25 m² to 1e-6 rad²/s², norm-wise per run
+        assert_rel(x_f, x_r, 1e-12)
+        np.testing.assert_allclose(nis_f, nis_r, rtol=1e-12)  # NaN where not applied, in both
+
+
+def test_backend_choice():
+    assert ErrorStateEKF(LAYOUT18, ins_P0(2), backend="numpy").backend == "numpy"
+    with pytest.raises(ValueError, match="unknown EKF backend"):
+        ErrorStateEKF(LAYOUT18, ins_P0(2), backend="cuda")
+    default = ErrorStateEKF(LAYOUT18, ins_P0(2)).backend
+    assert default == ("numba" if "numba" in BACKENDS else "numpy")
+
+
+@needs_numba
+def test_numba_backend_rejects_wrongly_shaped_blocks():
+    """The kernels do not check bounds: shapes are checked before they run."""
+    ekf = ErrorStateEKF(LAYOUT18, ins_P0(3), backend="numba")
+    model = ins_model(3)
+    model.F["omega", "att"] = model.F["omega", "att"][:, :, :2]
+    with pytest.raises(ValueError, match="shape"):
+        ekf.predict(model, DT)
+    with pytest.raises(ValueError):
+        ekf.update(aiding_result(4, 9))  # 4 runs for a filter of 3
