@@ -595,10 +595,9 @@ def build_report(results_dir: str | Path, out_dir: str | Path | None = None, *, 
 
 def _mission_figure(config: Mapping[str, Any], source: str, path: Path, registry) -> Path:
     """Fig. 3 of the matrix's base scenario, exactly as ``navbench scenario show --plot`` draws it."""
-    from navbench.commands.scenario import summarize
+    from navbench.commands.scenario import plot_summarized_mission, summarize
     from navbench.config import content_hash
     from navbench.pipeline import get_truth
-    from navbench.plotting import plot_mission
     from navbench.scenario import Scenario
 
     if registry is None:
@@ -608,17 +607,7 @@ def _mission_figure(config: Mapping[str, Any], source: str, path: Path, registry
     data = config["scenario"]
     scenario = Scenario(data=data, key=content_hash(data), source=source)
     truth = get_truth(scenario, registry)
-    summary = summarize(scenario, truth, registry)
-    usbl = summary["usbl"]
-    return plot_mission(
-        truth, scenario, path,
-        transponder_e_m=usbl["transponder_e_m"] if usbl else None,
-        outages_s=usbl["outages_s"] if usbl else [],
-        usbl_time_s=usbl["time_s"] if usbl else None,
-        usbl_valid=usbl["valid"] if usbl else None,
-        plant_label=summary["plant_description"] or summary["plant"],
-        fin_limit_deg=summary["fin_limit_deg"],
-    )
+    return plot_summarized_mission(truth, scenario, summarize(scenario, truth, registry), path)
 
 
 # -- rendering -------------------------------------------------------------------------------------------------------

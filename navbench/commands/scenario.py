@@ -34,7 +34,7 @@ def run(args: argparse.Namespace) -> int:
     import time
 
     from navbench.pipeline import get_truth
-    from navbench.plotting import check_figure_path, plot_mission
+    from navbench.plotting import check_figure_path
     from navbench.scenario import load_scenario
 
     # Everything that can be wrong in the command line or the file is checked before anything is computed or written.
@@ -48,18 +48,25 @@ def run(args: argparse.Namespace) -> int:
     summary = summarize(scenario, truth, registry)
     print(format_summary(summary, truth_s))
     if plot_path is not None:
-        usbl = summary["usbl"]
-        written = plot_mission(
-            truth, scenario, plot_path,
-            transponder_e_m=usbl["transponder_e_m"] if usbl else None,
-            outages_s=usbl["outages_s"] if usbl else [],
-            usbl_time_s=usbl["time_s"] if usbl else None,
-            usbl_valid=usbl["valid"] if usbl else None,
-            plant_label=summary["plant_description"] or summary["plant"],
-            fin_limit_deg=summary["fin_limit_deg"],
-        )
+        written = plot_summarized_mission(truth, scenario, summary, plot_path)
         print(f"wrote {written}")
     return 0
+
+
+def plot_summarized_mission(truth, scenario, summary: dict[str, Any], path):
+    """The Fig. 3 mission figure of a scenario, annotated from its :func:`summarize` summary. Returns the path."""
+    from navbench.plotting import plot_mission
+
+    usbl = summary["usbl"]
+    return plot_mission(
+        truth, scenario, path,
+        transponder_e_m=usbl["transponder_e_m"] if usbl else None,
+        outages_s=usbl["outages_s"] if usbl else [],
+        usbl_time_s=usbl["time_s"] if usbl else None,
+        usbl_valid=usbl["valid"] if usbl else None,
+        plant_label=summary["plant_description"] or summary["plant"],
+        fin_limit_deg=summary["fin_limit_deg"],
+    )
 
 
 def summarize(scenario, truth, registry) -> dict[str, Any]:
