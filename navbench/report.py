@@ -502,6 +502,7 @@ class Report:
     sessions: Any
     provenance: dict[str, Any]
     notes: list[str]
+    baseline_cell: str | None = None  #: the cell of the baseline strategy (None when absent)
 
     @property
     def n_differs(self) -> int:
@@ -586,7 +587,9 @@ def build_report(results_dir: str | Path, out_dir: str | Path | None = None, *, 
         files.append(path)
     (out / "provenance.json").write_text(json.dumps(prov, indent=1, default=str) + "\n")
     files.append(out / "provenance.json")
-    report = Report(out, files, figures, headline, paired, cells, consistency, cost, sessions, prov, notes)
+    baseline_cell = next((c.id for c in summaries.values() if c.strategy == baseline), None)
+    report = Report(out, files, figures, headline, paired, cells, consistency, cost, sessions, prov, notes,
+                    baseline_cell)
     (out / "summary.md").write_text(render_markdown(report, manifest, windows, settle_s))
     (out / "index.html").write_text(render_html(report, manifest, windows, settle_s))
     files += [out / "summary.md", out / "index.html"]
@@ -828,6 +831,46 @@ def _summary_sentence(report: Report) -> str:
             f"INFANTE surrogate model, the filter's model-error tuning and the metric definitions.")
 
 
+def _headline_value(report: Report, metric: str, cell: str) -> float:
+    rows = report.headline[(report.headline["metric"] == metric) & (report.headline["cell"] == cell)]
+    return float(rows["navbench"].iloc[0]) if len(rows) else float("nan")
+
+
+def explanations(report: Report) -> list[str]:
+    """Plain sentences on why the flagged numbers differ, with this report's own figures.
+
+    Each one appears only when its comparison is in the table; the analysis behind them is in
+    ``docs/results-morgado2014.md``.
+    """
+    out = []
+    baseline = report.baseline_cell or ""
+    drift = _headline_value(report, "outage 2 y drift", baseline)
+    if np.isfinite(drift):
+        out.append(
+            f"The baseline is much stronger than the paper's. navbench's '{baseline}' filter drifts {drift:.3g} m in "
+            "y over the second outage, where the paper reports 17.62 m. Its noise model is matched to the "
+            "simulated sensors and it is not detuned to reproduce a ratio, so every unaided/VD ratio is smaller "
+            "than the paper's.")
+    vd_cells = [c for c in report.headline["cell"].unique() if c != baseline]
+    yaw = [v for v in (_headline_value(report, "yaw RMS", c) for c in vd_cells) if np.isfinite(v)]
+    if yaw:
+        out.append(
+            f"The VD filters' yaw RMS is {min(yaw):.3g}–{max(yaw):.3g} deg, against the paper's ≈ 0.04 deg. "
+            "The embedded model knows no current, so its model-error noise is inflated to stay robust while the "
+            "current acts. That inflation weakens the VD information everywhere, and it also hides most of the "
+            "difference between perturbation levels.")
+    vd_drift = [v for v in (_headline_value(report, "outage 2 y drift", c) for c in vd_cells) if np.isfinite(v)]
+    if vd_drift:
+        out.append(
+            f"Where the physics is the same, navbench agrees. With the current acting over the second outage, "
+            f"every VD filter drifts ≈ current × 20 s: {min(vd_drift):.3g}–{max(vd_drift):.3g} m, against the "
+            "paper's ≈ 2 m.")
+    out.append("The vehicle is a surrogate of INFANTE (NPS AUV II hydrodynamics on INFANTE's rigid body), and the "
+               "mission is a reconstruction of Fig. 3. The one-transponder geometry, which decides how observable "
+               "the position is, therefore differs from the paper's too.")
+    return out
+
+
 def render_html(report: Report, manifest: Mapping[str, Any], windows: Mapping[str, Any], settle_s: float) -> str:
     """The self-contained ``index.html``: figures as base64 PNG, inline CSS, no script and no external resource."""
     title, subtitle = _title(manifest)
@@ -854,6 +897,8 @@ def render_html(report: Report, manifest: Mapping[str, Any], windows: Mapping[st
                                                                 True), raw=True))
     parts.append("<p class=\"small muted\">Ratios are baseline ÷ VD cell on the same runs (larger: VD better). "
                  "Drifts are RMS over runs of the per-run drift over the outage. Definitions at the end.</p>")
+    parts.append("<h3 id=\"why\">Why navbench differs from the paper where it does</h3><ul>"
+                 + "".join(f"<li>{_esc(s)}</li>" for s in explanations(report)) + "</ul>")
 
     parts.append("<h2 id=\"figures\">Figures</h2>")
     window_text = ", ".join(f"[{a:g}, {b:g}] s" for a, b in windows.get("outages_s", [])) or "none"
@@ -916,6 +961,8 @@ def render_markdown(report: Report, manifest: Mapping[str, Any], windows: Mappin
              f"{r['says']} ({r['where']})" if r["says"] else ""] for r in _headline_rows(report.headline)]
     lines += [_md_table(("metric", "cell", "navbench", "95 % interval", "unit", "paper", "vs paper",
                          "the paper says"), rows), ""]
+    lines += ["### Why navbench differs from the paper where it does", ""]
+    lines += [f"- {s}" for s in explanations(report)] + [""]
     lines += ["## Figures", ""]
     for key, (fig_title, caption) in FIGURE_TEXT.items():
         if key in report.figures:

@@ -202,6 +202,17 @@ def test_index_html_is_self_contained_with_provenance(store, report_dir):
     assert provenance["config_hash"] == manifest["config_hash"] and provenance["runs"] == 4
 
 
+def test_differences_are_explained_with_this_reports_numbers(report_dir):
+    """The 'why it differs' section quotes this report's own baseline drift, in both the page and the summary."""
+    table = headline(report_dir)
+    drift = float(row(table, "outage 2 y drift", "unaided")["navbench"])
+    summary = (report_dir / "summary.md").read_text(encoding="utf-8")
+    section = summary.split("### Why navbench differs from the paper where it does", 1)[1].split("## Figures", 1)[0]
+    assert f"drifts {drift:.3g} m in y over the second outage" in section
+    assert "surrogate" in section
+    assert "Why navbench differs from the paper where it does" in (report_dir / "index.html").read_text("utf-8")
+
+
 def test_report_of_a_directory_that_is_not_a_store(tmp_path):
     done = subprocess.run([sys.executable, "-m", "navbench.cli", "report", str(tmp_path)], capture_output=True,
                           text=True, timeout=120)
