@@ -90,9 +90,10 @@ def run_summary(ds, outages_s: list[list[float]], settle_s: float = 30.0):
         "pos_rms_m": run_rms(pos_err, time_s, settle_s),
         "vel_rms_mps": run_rms(ds["vel_err"].values, time_s, settle_s),
     }
-    for i in range(2):
+    for i in range(2):  # the paper's two outages; a scenario with fewer gets NaN columns
         table[f"drift_outage{i + 1}_m"] = (
-            outage_drift(pos_err, time_s, tuple(outages_s[i])) if i < len(outages_s) else np.full(len(time_s), np.nan)
+            outage_drift(pos_err, time_s, tuple(outages_s[i])) if i < len(outages_s)
+            else np.full(pos_err.shape[0], np.nan)
         )
     for k, name in enumerate(("roll", "pitch", "yaw")):
         table[f"{name}_rms_deg"] = run_rms(euler[:, :, k], time_s, settle_s) * RAD_TO_DEG

@@ -117,3 +117,24 @@ def test_paired_rms_ratio():
     assert ratio == pytest.approx(np.sqrt(np.mean(a**2) / np.mean(b**2)), rel=1e-12)
     assert lo < ratio < hi and hi - lo < 0.5  # per-run ratios spread ±30 % over 40 runs: a ±0.2-ish interval
     assert metrics.paired_rms_ratio(a, b) == (ratio, lo, hi)  # the fixed seed makes it reproducible
+
+
+def test_run_summary_with_fewer_outages_than_columns():
+    """A scenario with one USBL outage still gives one row per run; the second drift column is NaN."""
+    import xarray as xr
+
+    from navbench.metrics import run_summary
+
+    n_runs, time_s = 3, np.arange(0.0, 100.0, 1.0)
+    zeros = np.zeros((n_runs, time_s.size, 3))
+    pos = zeros.copy()
+    pos[:, :, 1] = np.linspace(0.0, 9.9, time_s.size)  # east error grows 0.1 m/s
+    ds = xr.Dataset(
+        {"pos_err": (("run", "time", "a"), pos), "vel_err": (("run", "time", "a"), zeros),
+         "euler_err": (("run", "time", "a"), zeros), "diverged": (("run",), np.zeros(n_runs, bool))},
+        coords={"run": np.arange(n_runs), "time": time_s},
+    )
+    table = run_summary(ds, [[50.0, 70.0]])
+    assert len(table) == n_runs
+    np.testing.assert_allclose(table["drift_outage1_m"], 2.0, atol=1e-12)  # 0.1 m/s x 20 s
+    assert table["drift_outage2_m"].isna().all()
