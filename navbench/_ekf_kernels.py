@@ -1,13 +1,14 @@
 """Compiled kernels of the EKF hot path: the ``"numba"`` backend of :class:`navbench.ekf.ErrorStateEKF`.
 
-Layout. The kernels take the filter's batch-first arrays (``x (N, n)``, ``P (N, n, n)``) and work through the runs
-in groups of ``lanes`` (the last axis of the scratch arrays the caller passes, chosen per N by
-``navbench.ekf._lanes``): a group is copied into runs-last scratch ``(n, n, lanes)``, every scalar operation of the
-filter is then one loop over the lanes that LLVM vectorises (no reduction across lanes), and the results are copied
-back run by run. The lane count must stay a run-time value: with a compile-time trip count LLVM unrolls the lane
-loops and, numba keeping the SLP vectoriser off, emits scalar code (3x slower). The per-run alternative (row axpys
-of length n = 18 inside one run) was ~1.5x slower: short rows leave the vector units waiting on the accumulator's
-round trip through memory (``benchmarks/ekf.md``).
+Layout. The kernels work through the runs in groups of ``lanes`` (chosen per N by ``navbench.ekf._lanes``) laid
+out runs-last: P lives persistently as ``P_g (n_groups, n, n, lanes)`` (:func:`runs_to_groups`,
+:func:`groups_to_runs` convert), the aiding result is packed into the same layout by :func:`pack_result`, and the
+error-model blocks into runs-last packs by :func:`pack_model`; ``x (N, n)`` stays runs-first (small). Every scalar
+operation of the filter is then one loop over the lanes that LLVM vectorises (no reduction across lanes). The lane
+count must stay a run-time value: with a compile-time trip count LLVM unrolls the lane loops and, numba keeping the
+SLP vectoriser off, emits scalar code (3x slower). The per-run alternative (row axpys of length n = 18 inside one
+run) was ~1.5x slower: short rows leave the vector units waiting on the accumulator's round trip through memory
+(``benchmarks/ekf.md``).
 
 Sparsity. The block structure comes in as index arrays built once per structure by ``navbench.ekf``: the
 element-level patterns of the matrices read (CSR rows: row ``i`` reads columns ``idx[ptr[i]:ptr[i + 1]]``) and the
@@ -23,7 +24,7 @@ computed on whatever they hold and never written back; a lane whose S is not PD 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import literal_unroll, njit
 
 _JIT = {"cache": True, "nogil": True}
 
@@ -67,17 +68,44 @@ def _csr_matmul(out, val, ptr, idx, src, lo, hi, scale, add, lower=False):
 
 
 @njit(**_JIT)
-def predict(x, P, diverged, f_pack, f_row, f_col, f_src, g_pack, g_row, g_col, g_src, psd_pack,
+def _csr_matmul_nt_lower(out, val, ptr, idx, src):
+    """``out[i, j] = Σ_k val[i, k] src[j, k]`` (``val srcᵀ``) on the lower triangle ``j ≤ i``, per lane, ``val``
+    read on its CSR pattern; three terms per pass as in :func:`_csr_matmul`."""
+    n_rows, nl = out.shape[0], out.shape[2]
+    for i in range(n_rows):
+        for j in range(i + 1):
+            for lane in range(nl):
+                out[i, j, lane] = 0.0
+        p, stop = ptr[i], ptr[i + 1]
+        while p + 2 < stop:
+            k1, k2, k3 = idx[p], idx[p + 1], idx[p + 2]
+            for j in range(i + 1):
+                for lane in range(nl):
+                    out[i, j, lane] += (val[i, k1, lane] * src[j, k1, lane] + val[i, k2, lane] * src[j, k2, lane]
+                                        + val[i, k3, lane] * src[j, k3, lane])  # fmt: skip
+            p += 3
+        while p < stop:
+            k = idx[p]
+            for j in range(i + 1):
+                for lane in range(nl):
+                    out[i, j, lane] += val[i, k, lane] * src[j, k, lane]
+            p += 1
+
+
+@njit(**_JIT)
+def predict(x, P_g, diverged, f_pack, f_row, f_col, f_src, g_pack, g_row, g_col, g_src, psd_pack,
             a_ptr, a_idx, psi_ptr, psi_idx, gh_ptr, gh_idx, spans, dt, neg_var_tol, ws_nn, ws_gh, ws_ght):  # fmt: skip
     """``x ← Φx``, ``P ← ΦPΦᵀ + Qd`` in place for every run not ``diverged`` (the numpy path's series).
 
-    x (N, n) · P (N, n, n) · diverged (N,) bool, set for runs whose result would be non-finite or lose a variance
-    (those keep their ``x, P``). F enters packed runs-last, ``f_pack (nF, N_pad)`` with ``N_pad ≥ N`` a multiple of
-    the group size (zero padding): ``A[f_row[p], f_col[p]] = f_pack[f_src[p], run] · dt``; G and the PSDs likewise:
+    x (N, n) · P_g (n_groups, n, n, lanes): P of run ``g·lanes + lane`` at ``P_g[g, :, :, lane]`` (the filter's
+    persistent runs-last layout, :func:`runs_to_groups`) · diverged (N,) bool, set for runs whose result would be
+    non-finite or lose a variance (those keep their ``x, P``). F enters packed runs-last, ``f_pack (nF, N_pad)``
+    with ``N_pad ≥ N`` a multiple of the group size (zero padding): ``A[f_row[p], f_col[p]] = f_pack[f_src[p], run]
+    · dt``; G and the PSDs likewise:
     ``Gh[g_row[p], g_col[p]] = g_pack[g_src[p], run] · sqrt(psd_pack[g_col[p], run] · dt/3)``.
     Patterns (CSR): A's, Ψ's (A's with the fill-in of A², A³) and Gh's; ``spans (5, 2, n)``: the non-zero column
     range ``[lo, hi)`` of every row of A, T, Ghᵀ, Qt and a dense matrix (in that order). Scratch, reused from call
-    to call (A's, Gh's entries off the pattern must be zero; the group size is ``lanes``): ``ws_nn (9, n, n, lanes)``,
+    to call (A's, Gh's entries off the pattern must be zero; the group size is ``lanes``): ``ws_nn (7, n, n, lanes)``,
     ``ws_gh (n, n_noise, lanes)``, ``ws_ght (n_noise, n, lanes)``. With ``Qt = Gh Ghᵀ = Qc dt/3``,
     ``P̃ = P + Qt``, ``U = ΨP̃``, ``E = ½P̃ + Qt + U + ½ A Qt``::
 
@@ -86,9 +114,10 @@ def predict(x, P, diverged, f_pack, f_row, f_col, f_src, g_pack, g_row, g_col, g
     n_runs, n = x.shape
     n_noise = psd_pack.shape[0]
     nl = ws_nn.shape[3]
-    A, T, Psi, Qt, Pt, U, AQ, E, P_new = ws_nn[0], ws_nn[1], ws_nn[2], ws_nn[3], ws_nn[4], ws_nn[5], ws_nn[6], \
-        ws_nn[7], ws_nn[8]  # fmt: skip
-    U_t = T  # T is dead once Ψ is formed
+    if P_g.shape[3] != nl or P_g.shape[0] * nl < n_runs:
+        raise ValueError("P_g and the scratch arrays disagree on the group size")
+    A, T, Psi, Qt, Pt, U, AQ = ws_nn[0], ws_nn[1], ws_nn[2], ws_nn[3], ws_nn[4], ws_nn[5], ws_nn[6]
+    P_new = T  # T is dead once Ψ is formed: it takes Ψ P̃ Ψᵀ, then (in place, entry by entry) the new P
     Gh, GhT = ws_gh, ws_ght
     amp = np.empty((n_noise, nl))
     xc, dx = np.empty((n, nl)), np.empty((n, nl))
@@ -97,6 +126,7 @@ def predict(x, P, diverged, f_pack, f_row, f_col, f_src, g_pack, g_row, g_col, g
     total, dx_total = np.empty(nl), np.empty(nl)
     third = dt / 3.0
     for r0 in range(0, n_runs, nl):
+        Pg = P_g[r0 // nl]
         n_live = 0
         for lane in range(nl):
             r = r0 + lane
@@ -104,8 +134,9 @@ def predict(x, P, diverged, f_pack, f_row, f_col, f_src, g_pack, g_row, g_col, g
             n_live += live[lane]
         if n_live == 0:
             continue
-        # Gather the group runs-last. Every lane is computed (lanes never mix): dead lanes (frozen runs, and the
-        # pad of a short last group, which repeats the last run) are simply not written back.
+        # Gather x runs-last (P is already so). Every lane is computed (lanes never mix): dead lanes (frozen runs,
+        # and the pad of a short last group: the last run's x and whatever P it was last copied in with) are simply
+        # not written back.
         for lane in range(nl):
             src[lane] = min(r0 + lane, n_runs - 1)
             x_nonzero[lane] = False
@@ -126,9 +157,6 @@ def predict(x, P, diverged, f_pack, f_row, f_col, f_src, g_pack, g_row, g_col, g
                 Gh[row, col, lane] = v
                 GhT[col, row, lane] = v
         for i in range(n):
-            for j in range(n):
-                for lane in range(nl):
-                    Pt[i, j, lane] = P[src[lane], i, j]
             for lane in range(nl):
                 xc[i, lane] = x[src[lane], i]
         # T = A + A²/3, Ψ = A + ½ A T  (= A + A²/2 + A³/6); Qt = Gh Ghᵀ; P̃ = P + Qt.
@@ -138,25 +166,19 @@ def predict(x, P, diverged, f_pack, f_row, f_col, f_src, g_pack, g_row, g_col, g
         for i in range(n):
             for j in range(n):
                 for lane in range(nl):
-                    Pt[i, j, lane] += Qt[i, j, lane]
+                    Pt[i, j, lane] = Pg[i, j, lane] + Qt[i, j, lane]
         _csr_matmul(U, Psi, psi_ptr, psi_idx, Pt, spans[4, 0], spans[4, 1], 1.0, None)  # Ψ P̃
         _csr_matmul(AQ, A, a_ptr, a_idx, Qt, spans[3, 0], spans[3, 1], 1.0, None)  # A Qt
-        for i in range(n):
-            for j in range(n):
-                for lane in range(nl):
-                    E[i, j, lane] = 0.5 * Pt[i, j, lane] + Qt[i, j, lane] + U[i, j, lane] + 0.5 * AQ[i, j, lane]
-        # Ψ P̃ Ψᵀ = Ψ Uᵀ: its lower triangle (into Pt, free now), mirrored below.
-        for i in range(n):
-            for j in range(n):
-                for lane in range(nl):
-                    U_t[i, j, lane] = U[j, i, lane]
-        _csr_matmul(Pt, Psi, psi_ptr, psi_idx, U_t, spans[4, 0], spans[4, 1], 1.0, None, True)
+        # Ψ P̃ Ψᵀ = Ψ Uᵀ: its lower triangle, read off U directly (no transposed copy); mirrored on write-back.
+        _csr_matmul_nt_lower(P_new, Psi, psi_ptr, psi_idx, U)
         for lane in range(nl):
             total[lane] = 0.0
         for i in range(n):
             for j in range(i + 1):
-                for lane in range(nl):
-                    P_new[i, j, lane] = E[i, j, lane] + E[j, i, lane] + Pt[i, j, lane]
+                for lane in range(nl):  # E_ij, E_ji formed on the fly (not stored: one pass less)
+                    e_ij = 0.5 * Pt[i, j, lane] + Qt[i, j, lane] + U[i, j, lane] + 0.5 * AQ[i, j, lane]
+                    e_ji = 0.5 * Pt[j, i, lane] + Qt[j, i, lane] + U[j, i, lane] + 0.5 * AQ[j, i, lane]
+                    P_new[i, j, lane] = e_ij + e_ji + P_new[i, j, lane]
                     total[lane] += P_new[i, j, lane]
         for i in range(n):
             for lane in range(nl):
@@ -177,56 +199,64 @@ def predict(x, P, diverged, f_pack, f_row, f_col, f_src, g_pack, g_row, g_col, g
                 ok[lane] = ok[lane] and np.isfinite(dx_total[lane])
         for i in range(n):
             for lane in range(nl):
-                var_old, var_new = P[src[lane], i, i], P_new[i, i, lane]
+                var_old, var_new = Pg[i, i, lane], P_new[i, i, lane]
                 scale = abs(var_old) + abs(var_new - var_old)
                 if not var_new >= -neg_var_tol * scale:  # written so that NaN counts as lost
                     ok[lane] = False
         for lane in range(nl):
             if live[lane] and not ok[lane]:
                 diverged[r0 + lane] = True
-        for lane in range(nl):  # runs outermost: each run's P and x are contiguous
-            if not ok[lane]:
-                continue
-            r = r0 + lane
-            for i in range(n):
-                for j in range(i + 1):
-                    P[r, i, j] = P[r, j, i] = P_new[i, j, lane]
-                if x_nonzero[lane]:
+        # Write back as selects over the lanes (vectorised; a lane not ok keeps its P bit for bit).
+        for i in range(n):
+            for j in range(i + 1):
+                for lane in range(nl):
+                    v = P_new[i, j, lane]
+                    Pg[i, j, lane] = v if ok[lane] else Pg[i, j, lane]
+                    Pg[j, i, lane] = v if ok[lane] else Pg[j, i, lane]
+        for lane in range(nl):
+            if ok[lane] and x_nonzero[lane]:
+                r = r0 + lane
+                for i in range(n):
                     x[r, i] += dx[i, lane]
 
 
 @njit(**_JIT)
-def update(x, P, diverged, valid, z, Hs, h_idx, R, Ms, g_idx, hg_h, hg_g, gate, neg_var_tol,
-           nu_out, S_out, nis_out, applied, gated, ws_nn, ws_mm, ws_h, ws_m, ws_c, ws_w):  # fmt: skip
+def update(x, P_g, diverged, valid, z_g, H_g, h_idx, R_g, M_g, g_idx, hg_h, hg_g, gate, neg_var_tol,
+           nu_out, S_out, nis_out, applied, gated, ws_nn, ws_mm, ws_c, ws_w):  # fmt: skip
     """The correlated-noise update of every valid, not diverged run, in place (the numpy path's formulas).
 
-    x (N, n) · P (N, n, n) · diverged (N,) bool (set for runs whose S is not PD or whose result would be non-finite
-    or lose a variance; they keep ``x, P``) · valid (N,) bool · z (N, m) · Hs (N, m, nh): H on the state indices
-    ``h_idx (nh,)`` · R (N, m, m) · Ms (N, ng, m): M on ``g_idx (ng,)`` · ``hg_h, hg_g``: positions of the indices
-    in both, within h and within g · gate: NIS threshold (inf: none). Outputs: ν (N, m), S (N, m, m), NIS (N,) of
+    x (N, n) · P_g (n_groups, n, n, lanes), as in :func:`predict` · diverged (N,) bool (set for runs whose
+    S is not PD or whose result would be non-finite or lose a variance; they keep ``x, P``) · valid (N,) bool ·
+    packed in the group layout by :func:`pack_result`: z_g (n_groups, m, lanes) · H_g (n_groups, m, nh, lanes): H on
+    the state indices ``h_idx (nh,)`` · R_g (n_groups, m, m, lanes), overwritten (scratch) · M_g (n_groups, ng, m,
+    lanes): M on ``g_idx (ng,)`` · ``hg_h, hg_g``: positions of the indices in both, within h and within g ·
+    gate: NIS threshold (inf: none). Outputs: ν (N, m), S (N, m, m), NIS (N,) of
     applied runs (NaN elsewhere), applied (N,), gated (N,).
 
     ``C = PHᵀ + M``, ``S = HPHᵀ + HM + MᵀHᵀ + R`` (symmetrised), ``S = LLᵀ``, ``W = L⁻¹Cᵀ``: ``x += Wᵀ(L⁻¹ν)``,
     ``P −= WᵀW`` (its lower triangle, mirrored: P stays exactly symmetric if it was), NIS = ``|L⁻¹ν|²``.
     A run is gated when S is PD and its NIS exceeds the gate; a NaN NIS is not gated (it fails the screen).
-    Scratch (group size ``lanes``): ws_nn (2, n, n, lanes) · ws_mm (4, m, m, lanes) · ws_h (m, nh, lanes) ·
-    ws_m (ng, m, lanes) · ws_c (n, m, lanes) · ws_w (m, n, lanes).
+    Scratch (group size ``lanes``): ws_nn (1, n, n, lanes) · ws_mm (3, m, m, lanes) · ws_c (n, m, lanes) ·
+    ws_w (m, n, lanes).
     """
     n_runs, n = x.shape
-    m = z.shape[1]
+    m = z_g.shape[1]
     nh, ng, nhg = h_idx.size, g_idx.size, hg_h.size
     nl = ws_nn.shape[3]
-    Pc, X = ws_nn[0], ws_nn[1]
-    S0, S, HM, Lc = ws_mm[0], ws_mm[1], ws_mm[2], ws_mm[3]
-    Hc, Mc, C, W = ws_h, ws_m, ws_c, ws_w
+    if P_g.shape[3] != nl or P_g.shape[0] * nl < n_runs:
+        raise ValueError("P_g and the scratch arrays disagree on the group size")
+    X = ws_nn[0]
+    S, HM, Lc = ws_mm[0], ws_mm[1], ws_mm[2]
+    C, W = ws_c, ws_w
     xc, dx = np.empty((n, nl)), np.empty((n, nl))
-    zc, nu, w_nu, inv_diag = np.empty((m, nl)), np.empty((m, nl)), np.empty((m, nl)), np.empty((m, nl))
+    nu, w_nu, inv_diag = np.empty((m, nl)), np.empty((m, nl)), np.empty((m, nl))
     live, pd = np.empty(nl, np.bool_), np.empty(nl, np.bool_)
     ok, gate_lane = np.empty(nl, np.bool_), np.empty(nl, np.bool_)
     src = np.empty(nl, np.intp)
     nis, dx_total, d = np.empty(nl), np.empty(nl), np.empty(nl)
     gating = gate < np.inf
     for r0 in range(0, n_runs, nl):
+        Pc, Hc, Mc, S0, zc = P_g[r0 // nl], H_g[r0 // nl], M_g[r0 // nl], R_g[r0 // nl], z_g[r0 // nl]
         n_live = 0
         for lane in range(nl):
             r = r0 + lane
@@ -239,30 +269,13 @@ def update(x, P, diverged, valid, z, Hs, h_idx, R, Ms, g_idx, hg_h, hg_g, gate, 
                 nu_out[r, :] = np.nan
                 S_out[r, :, :] = np.nan
             continue
-        # Gather runs-last (lanes innermost: contiguous stores). Every lane is computed (lanes never mix; a lane's
-        # S that is not PD takes unit pivots, below): dead lanes (invalid or frozen runs, the pad of a short last
-        # group, which repeats the last run) are simply not written back.
+        # Every lane is computed (lanes never mix; a lane's S that is not PD takes unit pivots, below): dead lanes
+        # (invalid or frozen runs, the pad of a short last group, which repeats the last run) are not written back.
         for lane in range(nl):
             src[lane] = min(r0 + lane, n_runs - 1)
         for i in range(n):
-            for j in range(n):
-                for lane in range(nl):
-                    Pc[i, j, lane] = P[src[lane], i, j]
             for lane in range(nl):
                 xc[i, lane] = x[src[lane], i]
-        for s in range(m):
-            for k in range(nh):
-                for lane in range(nl):
-                    Hc[s, k, lane] = Hs[src[lane], s, k]
-            for t in range(m):
-                for lane in range(nl):
-                    S0[s, t, lane] = R[src[lane], s, t]
-            for lane in range(nl):
-                zc[s, lane] = z[src[lane], s]
-        for k in range(ng):
-            for t in range(m):
-                for lane in range(nl):
-                    Mc[k, t, lane] = Ms[src[lane], k, t]
         # C = P[:, h] Hᵀ; S = H C[h, :] + HM + (HM)ᵀ + R (HPHᵀ before M joins C), symmetrised; ν = z − H x[h].
         # (The numpy path forms HPHᵀ in full; P is symmetric, so the two agree to rounding.)
         for i in range(n):
@@ -319,7 +332,7 @@ def update(x, P, diverged, valid, z, Hs, h_idx, R, Ms, g_idx, hg_h, hg_g, gate, 
         for s in range(m):
             for t in range(m):
                 for lane in range(nl):
-                    S0[s, t, lane] += S[s, t, lane]  # S0 held R
+                    S0[s, t, lane] += S[s, t, lane]  # S0 (R_g's group) held R
         for s in range(m):
             for t in range(m):
                 for lane in range(nl):
@@ -412,7 +425,7 @@ def update(x, P, diverged, valid, z, Hs, h_idx, R, Ms, g_idx, hg_h, hg_g, gate, 
         for i in range(n):
             # X_ii = Σ_s W_si² holds every entry of W: a non-finite W shows on X's diagonal.
             for lane in range(nl):
-                var_old = P[src[lane], i, i]
+                var_old = Pc[i, i, lane]
                 var_new = var_old - X[i, i, lane]
                 scale = abs(var_old) + abs(var_new - var_old)
                 if not var_new >= -neg_var_tol * scale:
@@ -426,7 +439,16 @@ def update(x, P, diverged, valid, z, Hs, h_idx, R, Ms, g_idx, hg_h, hg_g, gate, 
                 if live[lane] and not ok[lane] and not gate_lane[lane]:
                     diverged[r] = True  # S not PD, or a non-finite or variance-losing result
                 nis_out[r] = nis[lane] if ok[lane] else np.nan
-        for lane in range(nl):  # runs outermost: each run's P, x, ν, S are contiguous
+        # P −= X as selects over the lanes (vectorised; a lane not applied keeps its P bit for bit).
+        for i in range(n):
+            for j in range(i):
+                for lane in range(nl):
+                    v = X[i, j, lane]
+                    Pc[i, j, lane] = Pc[i, j, lane] - v if ok[lane] else Pc[i, j, lane]
+                    Pc[j, i, lane] = Pc[j, i, lane] - v if ok[lane] else Pc[j, i, lane]
+            for lane in range(nl):
+                Pc[i, i, lane] = Pc[i, i, lane] - X[i, i, lane] if ok[lane] else Pc[i, i, lane]
+        for lane in range(nl):  # runs outermost: each run's x, ν, S are contiguous
             r = r0 + lane
             if r >= n_runs:
                 break
@@ -435,10 +457,6 @@ def update(x, P, diverged, valid, z, Hs, h_idx, R, Ms, g_idx, hg_h, hg_g, gate, 
                 S_out[r, :, :] = np.nan
                 continue
             for i in range(n):
-                for j in range(i):
-                    P[r, i, j] -= X[i, j, lane]
-                    P[r, j, i] -= X[i, j, lane]
-                P[r, i, i] -= X[i, i, lane]
                 x[r, i] += dx[i, lane]
             for s in range(m):
                 nu_out[r, s] = nu[s, lane]
@@ -447,34 +465,138 @@ def update(x, P, diverged, valid, z, Hs, h_idx, R, Ms, g_idx, hg_h, hg_g, gate, 
 
 
 @njit(**_JIT)
-def pack_cols(out, block, start):
-    """``out[:, :, start:start + c] = block`` for ``block (N, r, c)``: the numpy assignment into a strided view
-    copies ``c`` (often 3) elements per inner loop and costs ~5x more."""
-    n_runs, n_rows, n_cols = block.shape
-    for r in range(n_runs):
-        for i in range(n_rows):
-            for j in range(n_cols):
-                out[r, i, start + j] = block[r, i, j]
+def runs_to_groups(P, P_g):
+    """``P_g[g, :, :, lane] = P[g·lanes + lane]`` for ``P (N, n, n)``, ``P_g (n_groups, n, n, lanes)``; the pad lanes
+    of a short last group repeat the last run (finite values, computed and never written back)."""
+    n_runs, n = P.shape[0], P.shape[1]
+    n_groups, nl = P_g.shape[0], P_g.shape[3]
+    for g in range(n_groups):
+        for lane in range(nl):
+            r = min(g * nl + lane, n_runs - 1)
+            for i in range(n):
+                for j in range(n):
+                    P_g[g, i, j, lane] = P[r, i, j]
 
 
 @njit(**_JIT)
-def pack_runs_last(pack, start, block):
-    """``pack[start + e, run] = block[run].ravel()[e]`` for a batched block ``(N, r, c)``, or the same entries for
-    every run of an unbatched ``(r, c)`` one (ndim 2), or of a PSD ``(N, s)`` / ``(s,)`` given as ``(N, s, 1)`` /
-    ``(s, 1)``: numpy's transposing copy costs ~3x more per block."""
+def groups_to_runs(P_g, P):
+    """``P[g·lanes + lane] = P_g[g, :, :, lane]``: the inverse of :func:`runs_to_groups` (pad lanes dropped)."""
+    n_runs, n = P.shape[0], P.shape[1]
+    nl = P_g.shape[3]
+    for r in range(n_runs):
+        g, lane = r // nl, r % nl
+        for i in range(n):
+            for j in range(n):
+                P[r, i, j] = P_g[g, i, j, lane]
+
+
+@njit(**_JIT)
+def _pack_block(pack, start, n_rows, n_cols, n_runs, block, psd):
+    """One block into its slot of a runs-last pack, ``pack[start + e, run] = block[run].ravel()[e]`` (an unbatched
+    block: the same for every run), its shape checked first: the kernels
+    do not check bounds. ``psd``: a PSD ``(s,)`` or ``(N, s)`` (``n_cols == 1``), else ``(r, c)`` or ``(N, r, c)``."""
     if block.ndim == 3:
-        n_runs, n_rows, n_cols = block.shape
+        if psd or block.shape[0] != n_runs or block.shape[1] != n_rows or block.shape[2] != n_cols:
+            raise ValueError("an error-model block has the wrong shape")
         for i in range(n_rows):
             for j in range(n_cols):
                 e = start + i * n_cols + j
                 for r in range(n_runs):
                     pack[e, r] = block[r, i, j]
-    else:
-        n_rows, n_cols = block.shape
-        n_runs = pack.shape[1]
-        for i in range(n_rows):
-            for j in range(n_cols):
-                e = start + i * n_cols + j
-                v = block[i, j]
+    elif block.ndim == 2:
+        if psd:
+            if block.shape[0] != n_runs or block.shape[1] != n_rows:
+                raise ValueError("an error-model PSD has the wrong shape")
+            for i in range(n_rows):
                 for r in range(n_runs):
-                    pack[e, r] = v
+                    pack[start + i, r] = block[r, i]
+        else:
+            if block.shape[0] != n_rows or block.shape[1] != n_cols:
+                raise ValueError("an error-model block has the wrong shape")
+            for i in range(n_rows):
+                for j in range(n_cols):
+                    e = start + i * n_cols + j
+                    v = block[i, j]
+                    for r in range(pack.shape[1]):
+                        pack[e, r] = v
+    else:
+        if not psd or block.shape[0] != n_rows:
+            raise ValueError("an error-model PSD has the wrong shape")
+        for i in range(n_rows):
+            v = block[i]
+            for r in range(pack.shape[1]):
+                pack[start + i, r] = v
+
+
+@njit(**_JIT)
+def pack_model(n_runs, f_pack, f_slots, f_blocks, g_pack, g_slots, g_blocks, psd_pack, psd_slots, psd_blocks):
+    """Every F, G and PSD block of a model into its runs-last pack, in one call (the per-block calls cost ~1.5 µs
+    each in Python). ``*_slots (n_blocks, 3)``: first entry, rows, columns of each block in ``*_blocks`` (tuples of
+    arrays, batched or not: one compiled signature per combination)."""
+    k = 0
+    for block in literal_unroll(f_blocks):
+        _pack_block(f_pack, f_slots[k, 0], f_slots[k, 1], f_slots[k, 2], n_runs, block, False)
+        k += 1
+    k = 0
+    for block in literal_unroll(g_blocks):
+        _pack_block(g_pack, g_slots[k, 0], g_slots[k, 1], g_slots[k, 2], n_runs, block, False)
+        k += 1
+    k = 0
+    for block in literal_unroll(psd_blocks):
+        _pack_block(psd_pack, psd_slots[k, 0], psd_slots[k, 1], 1, n_runs, block, True)
+        k += 1
+
+
+@njit(**_JIT)
+def pack_result(z, z_g, H_g, h_slots, H_blocks, M_g, g_slots, M_blocks, R, R_g):
+    """An aiding result into the update kernel's group layout (lanes last; the pad lanes of a short last group repeat
+    the last run), in one call: ``z (N, m)`` → ``z_g (n_groups, m, lanes)``; the H blocks ``(N, m, size)`` (or
+    unbatched ``(m, size)``) → columns ``start:start + size`` of ``H_g (n_groups, m, nh, lanes)``; the M blocks
+    ``(N, size, m)`` (or ``(size, m)``) → rows of ``M_g (n_groups, ng, m, lanes)``; ``R (N, m, m)`` or ``(m, m)`` →
+    ``R_g``. ``*_slots (n_blocks, 2)``: start, size. Shapes are checked: the kernel does not check bounds."""
+    n_runs, m = z.shape
+    n_groups, nl = z_g.shape[0], z_g.shape[2]
+    if z_g.shape[1] != m or n_groups * nl < n_runs:
+        raise ValueError("an aiding result's z does not fit the filter")
+    for g in range(n_groups):
+        for s in range(m):
+            for lane in range(nl):
+                z_g[g, s, lane] = z[min(g * nl + lane, n_runs - 1), s]
+    k = 0
+    for block in literal_unroll(H_blocks):
+        start, size = h_slots[k, 0], h_slots[k, 1]
+        if block.shape[-2] != m or block.shape[-1] != size or (block.ndim == 3 and block.shape[0] != n_runs):
+            raise ValueError("an aiding result's H block has the wrong shape")
+        _pack_grouped(H_g, 0, start, block, n_runs)
+        k += 1
+    k = 0
+    for block in literal_unroll(M_blocks):
+        start, size = g_slots[k, 0], g_slots[k, 1]
+        if block.shape[-2] != size or block.shape[-1] != m or (block.ndim == 3 and block.shape[0] != n_runs):
+            raise ValueError("an aiding result's cross-covariance block has the wrong shape")
+        _pack_grouped(M_g, start, 0, block, n_runs)
+        k += 1
+    if R.shape[-2] != m or R.shape[-1] != m or (R.ndim == 3 and R.shape[0] != n_runs):
+        raise ValueError("an aiding result's R has the wrong shape")
+    _pack_grouped(R_g, 0, 0, R, n_runs)
+
+
+@njit(**_JIT)
+def _pack_grouped(out_g, row0, col0, block, n_runs):
+    """``out_g[g, row0 + i, col0 + j, lane] = block[g·lanes + lane, i, j]`` (or ``block[i, j]`` for every run of an
+    unbatched block); pad lanes repeat the last run."""
+    n_groups, nl = out_g.shape[0], out_g.shape[3]
+    n_rows, n_cols = block.shape[-2], block.shape[-1]
+    if block.ndim == 3:
+        for r in range(n_groups * nl):  # runs outermost: contiguous reads, the writes of a run hit few cache lines
+            src, g, lane = min(r, n_runs - 1), r // nl, r % nl
+            for i in range(n_rows):
+                for j in range(n_cols):
+                    out_g[g, row0 + i, col0 + j, lane] = block[src, i, j]
+    else:
+        for g in range(n_groups):
+            for i in range(n_rows):
+                for j in range(n_cols):
+                    v = block[i, j]
+                    for lane in range(nl):
+                        out_g[g, row0 + i, col0 + j, lane] = v

@@ -33,11 +33,14 @@ Update. ``S = LLᵀ`` by LAPACK's batched Cholesky; with ``W = L⁻¹(PHᵀ + M)
 ``x += Wᵀ(L⁻¹ν)``, ``P −= WᵀW``, ``NIS = |L⁻¹ν|²``: S⁻¹ is never formed and the decrement is PSD.
 
 Backends. ``ErrorStateEKF(..., backend="numba")`` (the default when numba imports) runs predict and update as two
-compiled kernels (:mod:`navbench._ekf_kernels`) that work through the runs in groups of a few tens, runs-last inside
+compiled kernels (:mod:`navbench._ekf_kernels`) that work through the runs in groups of up to 100, runs-last inside
 a group so that every operation is one SIMD loop over runs, on element-level sparsity patterns worked out once per
-block structure; ``backend="numpy"`` is the reference path described above, which the tests hold the kernels to
-(1e-12 relative). Both share the plans, the screens and the divergence rules; the periodic Cholesky test of P is
-numpy in both. ``benchmarks/ekf.md`` has the timings and the kernels' compile (first call) cost.
+block structure. P is kept in that layout between steps, ``(n_groups, n, n, lanes)``: :attr:`ErrorStateEKF.P` is
+a runs-first copy made when read (cached until the next predict or update) and copied back in before the next one
+once read or assigned, so writes into it still take effect. ``backend="numpy"`` is the reference path described
+above, which the tests hold the kernels to (1e-12 relative). Both share the plans, the screens and the divergence
+rules; the periodic Cholesky test of P is numpy in both. ``benchmarks/ekf.md`` has the timings and the kernels'
+compile (first call) cost.
 
 Divergence. A run whose ``x`` or ``P`` would become non-finite or lose a variance (checked on every predict and
 update before anything is written, cheap), whose innovation covariance ``S`` is not positive definite, or whose
@@ -507,6 +510,11 @@ class _UpdatePlan:
         hg = self.h & self.g
         self.hg_in_h, self.hg_in_g = hg.positions_in(self.h), hg.positions_in(self.g)
         self.ws = _Workspace()
+        # For the numba packer: the block names in order, and (start, size) of each within h, g.
+        self._h_keys, self._g_keys = tuple(H_keys), tuple(M_keys)
+        self._kernel_buffers: dict[tuple, tuple] = {}  # per (P_g shape, m): the packs and the kernel's scratch
+        self._h_pack, self._g_pack = (np.array([(sl.start, sl.stop - sl.start) for _, sl in slots], np.intp)
+                                      .reshape(-1, 2) for slots in (self.h_slots, self.g_slots))  # fmt: skip
 
     def innovation_terms(self, x: np.ndarray, P: np.ndarray, result: AidingResult):
         """``C = PHᵀ + M`` (N, n, m), ``S = HPHᵀ + HM + MᵀHᵀ + R`` (N, m, m, symmetrised), ``ν = z − Hx`` (N, m).
@@ -539,30 +547,35 @@ class _UpdatePlan:
         nu = z - np.einsum("nmk,nk->nm", Hs, x[:, h.sel]) if x.any() else z.copy()
         return C, S, nu
 
-    def run_kernel(self, kernel, x, P, diverged, result: AidingResult) -> UpdateStats:
-        """The numba backend's update of all runs at once: H and M packed onto the indices h, g, then one kernel."""
+    def kernel_args(self, x, P_g, diverged, result: AidingResult) -> tuple[tuple, UpdateStats]:
+        """The numba backend's update: H and M packed onto the indices h, g; the arguments of the update kernel
+        (:func:`navbench._ekf_kernels.update`) and the statistics it will fill in."""
         z = _c_array(result.z, np.float64, 2)
         n_runs, m = z.shape
         if n_runs != len(x):  # the kernel does not check bounds
             raise ValueError(f"aiding result of {n_runs} runs for a filter of {len(x)}")
-        pack = _kernels().pack_cols
-        Hs = self.ws("H", (n_runs, m, self.h.size))  # zeroed once; the same slots are rewritten every step
-        for name, cols in self.h_slots:
-            pack(Hs, _c_array(result.H[name], np.float64, 3, (n_runs, m, cols.stop - cols.start)), cols.start)
-        Ms = self.ws("M", (n_runs, self.g.size, m))
-        for name, rows in self.g_slots:
-            Ms[:, rows, :] = result.cross_cov[name]  # whole rows of m: numpy's copy is fast here
-        R = _c_array(result.R, np.float64, 3, (n_runs, m, m))
         valid = _c_array(result.valid, np.bool_, 1, (n_runs,))
+        buffers = self._kernel_buffers.get((P_g.shape, m))
+        if buffers is None:
+            n, n_groups, lanes = P_g.shape[1], P_g.shape[0], P_g.shape[3]
+            nh, ng = self.h.size, self.g.size
+            buffers = self._kernel_buffers[P_g.shape, m] = (
+                np.zeros((n_groups, m, lanes)), np.zeros((n_groups, m, nh, lanes)),
+                np.zeros((n_groups, m, m, lanes)), np.zeros((n_groups, ng, m, lanes)),
+                (np.zeros((1, n, n, lanes)), np.zeros((3, m, m, lanes)), np.zeros((n, m, lanes)),
+                 np.zeros((m, n, lanes))),
+            )  # fmt: skip
+        z_g, H_g, R_g, M_g, scratch = buffers
+        # An empty tuple cannot be iterated in numba: no cross-covariance packs one empty (0, m) block.
+        H_blocks = tuple(_f64(result.H[name]) for name in self._h_keys)
+        M_blocks = tuple(_f64(result.cross_cov[name]) for name in self._g_keys) or (np.zeros((0, m)),)
+        _kernels().pack_result(z, z_g, H_g, self._h_pack, H_blocks, M_g, self._g_pack if self.g.size else _EMPTY_SLOT2,
+                               M_blocks, _f64(result.R), R_g)  # fmt: skip
         nu, S, nis = np.empty((n_runs, m)), np.empty((n_runs, m, m)), np.empty(n_runs)
         applied, gated = np.empty(n_runs, bool), np.empty(n_runs, bool)
-        n, lanes = P.shape[1], _lanes(n_runs)
-        ws = self.ws
-        scratch = (ws("k_nn", (2, n, n, lanes)), ws("k_mm", (4, m, m, lanes)), ws("k_h", (m, self.h.size, lanes)),
-                   ws("k_m", (self.g.size, m, lanes)), ws("k_c", (n, m, lanes)), ws("k_w", (m, n, lanes)))  # fmt: skip
-        kernel(x, P, diverged, valid, z, Hs, self.h.idx, R, Ms, self.g.idx, self.hg_in_h.idx, self.hg_in_g.idx,
-               float(result.gate), NEG_VAR_TOL, nu, S, nis, applied, gated, *scratch)  # fmt: skip
-        return UpdateStats(innovation=nu, S=S, nis=nis, applied=applied, gated=gated)
+        args = (x, P_g, diverged, valid, z_g, H_g, self.h.idx, R_g, M_g, self.g.idx, self.hg_in_h.idx,
+                self.hg_in_g.idx, float(result.gate), NEG_VAR_TOL, nu, S, nis, applied, gated, *scratch)  # fmt: skip
+        return args, UpdateStats(innovation=nu, S=S, nis=nis, applied=applied, gated=gated)
 
 
 def _c_array(arr, dtype, ndim: int, shape: tuple[int, ...] | None = None) -> np.ndarray:
@@ -582,6 +595,18 @@ def _c_array(arr, dtype, ndim: int, shape: tuple[int, ...] | None = None) -> np.
     if shape is not None:
         arr = np.broadcast_to(arr, shape)
     return np.require(arr, dtype, ("C", "W"))
+
+
+_F64 = np.dtype(np.float64)
+_EMPTY_BLOCK, _EMPTY_PSD = np.zeros((0, 0)), np.zeros(0)  # no entries: stand-ins for an empty block tuple
+_EMPTY_SLOT, _EMPTY_SLOT2 = np.zeros((1, 3), np.intp), np.zeros((1, 2), np.intp)
+
+
+def _f64(arr) -> np.ndarray:
+    """``arr`` as a C-contiguous float64 array (itself when it is one): few compiled packer signatures."""
+    if type(arr) is np.ndarray and arr.dtype is _F64 and arr.flags.c_contiguous:  # `is`: 2x faster than ==
+        return arr
+    return np.array(arr, float)
 
 
 def _csr(pattern: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -615,6 +640,12 @@ class _KernelPredictPlan:
         self._pack_slots = [(0, key, off, (nr, nc)) for key, off, nr, nc in self.f_slots]
         self._pack_slots += [(1, key, off, (nr, nc)) for key, off, nr, nc in self.g_slots]
         self._pack_slots += [(2, name, sl.start, (sl.stop - sl.start, 1)) for name, sl in self.psd_slots]
+        # The same as arrays for the compiled packer (first entry, rows, columns), in the order of the key tuples.
+        self._f_keys, self._g_keys = tuple(k for k, *_ in self.f_slots), tuple(k for k, *_ in self.g_slots)
+        self._psd_keys = tuple(name for name, _ in self.psd_slots)
+        self._f_slots, self._g_slots = (np.array([(off, nr, nc) for _, off, nr, nc in slots], np.intp).reshape(-1, 3)
+                                        for slots in (self.f_slots, self.g_slots))  # fmt: skip
+        self._psd_slots = np.array([(sl.start, sl.stop - sl.start, 1) for _, sl in self.psd_slots], np.intp)
         a = np.zeros((n, n), bool)
         a[self.f_row, self.f_col] = True
         t = a | (a.astype(int) @ a.astype(int) > 0)
@@ -654,27 +685,36 @@ class _KernelPredictPlan:
             f_pack, g_pack = np.zeros((self.f_size, n_pad)), np.zeros((self.g_size, n_pad))
             psd_pack = np.zeros((self.n_noise, n_pad))
             # Kernel scratch, zeroed once: A's and Gh's entries off the pattern are never written.
-            scratch = (np.zeros((9, n, n, lanes)), np.zeros((n, self.n_noise, lanes)),
+            scratch = (np.zeros((7, n, n, lanes)), np.zeros((n, self.n_noise, lanes)),
                        np.zeros((self.n_noise, n, lanes)))  # fmt: skip
             packs = self._packs[n_runs] = (f_pack, g_pack, psd_pack, scratch)
         return packs
 
-    def run(self, kernel, x, P, diverged, model: ErrorModel, dt: float) -> None:
-        f_pack, g_pack, psd_pack, scratch = self._buffers(x.shape[0])
-        pack = _kernels().pack_runs_last
-        packs = (f_pack, g_pack, psd_pack)
-        for which, key, start, shape in self._pack_slots:
-            value = (model.F, model.G, model.psd)[which][key]
-            if not (type(value) is np.ndarray and value.dtype == np.float64 and value.flags.c_contiguous):
-                value = np.array(value, float)  # one compiled signature (broadcast views would add more)
+    def _raise_shape(self, model: ErrorModel, n_runs: int) -> None:
+        """The packer refused a block: name it."""
+        for which, key, _, shape in self._pack_slots:
+            value = np.asarray((model.F, model.G, model.psd)[which][key])
             if which == 2:  # a PSD (N, s) or (s,): as (N, s, 1) or (s, 1)
                 value = value[..., None]
-            # The kernel does not check bounds: a block of the wrong shape would write outside its slot.
-            if value.shape[-2:] != shape or value.ndim not in (2, 3) or (value.ndim == 3 and len(value) != len(x)):
-                raise ValueError(f"error-model block {key!r} has shape {value.shape} for {len(x)} runs of {shape}")
-            pack(packs[which], start, value)
-        kernel(x, P, diverged, f_pack, self.f_row, self.f_col, self.f_src, g_pack, self.g_row, self.g_col,
-               self.g_src, psd_pack, *self.patterns, float(dt), NEG_VAR_TOL, *scratch)  # fmt: skip
+            if value.shape[-2:] != shape or value.ndim not in (2, 3) or (value.ndim == 3 and len(value) != n_runs):
+                raise ValueError(f"error-model block {key!r} has shape {value.shape} for {n_runs} runs of {shape}")
+
+    def kernel_args(self, x, P_g, diverged, model: ErrorModel, dt: float) -> tuple:
+        """The blocks packed runs-last; the arguments of the predict kernel (:func:`navbench._ekf_kernels.predict`)."""
+        f_pack, g_pack, psd_pack, scratch = self._buffers(x.shape[0])
+        # An empty tuple cannot be iterated in numba: a model without F (G, psd) blocks packs one empty block.
+        blocks = [tuple(_f64(d[k]) for k in keys) or (empty,) for d, keys, empty in
+                  ((model.F, self._f_keys, _EMPTY_BLOCK), (model.G, self._g_keys, _EMPTY_BLOCK),
+                   (model.psd, self._psd_keys, _EMPTY_PSD))]  # fmt: skip
+        slots = [s if len(s) else _EMPTY_SLOT for s in (self._f_slots, self._g_slots, self._psd_slots)]
+        try:
+            _kernels().pack_model(len(x), f_pack, slots[0], blocks[0], g_pack, slots[1], blocks[1],
+                                  psd_pack, slots[2], blocks[2])  # fmt: skip
+        except ValueError:
+            self._raise_shape(model, len(x))
+            raise
+        return (x, P_g, diverged, f_pack, self.f_row, self.f_col, self.f_src, g_pack, self.g_row, self.g_col,
+                self.g_src, psd_pack, *self.patterns, float(dt), NEG_VAR_TOL, *scratch)  # fmt: skip
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -688,9 +728,10 @@ DEFAULT_BACKEND: str | None = None
 # trip count LLVM unrolls the lane loops fully, and numba keeps the SLP vectorizer (which would then be needed) off.
 #: Relative cost per lane of a group of ``lanes`` runs, ``1 + LANE_OVERHEAD / lanes`` (fitted to the measurements
 #: in ``benchmarks/ekf.md``): short lane loops pay their loop and alias-check overhead on fewer runs.
-LANE_OVERHEAD = 5.0
-#: Largest group: the predict's scratch, 11 (n, n, lanes) arrays, must stay in L2 (1.1 MB at n = 18, 48 lanes).
-MAX_LANES = 48
+LANE_OVERHEAD = 12.0
+#: Largest group: the predict's scratch, 7 (n, n, lanes) arrays plus the group's P, should stay in L2 (2.1 MB at
+#: n = 18, 100 lanes, measured no slower than 48 lanes at N = 1000, and faster at N = 100: no padding).
+MAX_LANES = 100
 
 
 @lru_cache(maxsize=256)
@@ -755,10 +796,12 @@ class ErrorStateEKF:
 
     P0: ``(N, n, n)`` or ``(n, n)``, or blocks ``{block: (N, size, size)}`` / ``{(row, col): ...}`` (missing = 0).
     x (N, n) error estimate (zero after :meth:`reset`) · P (N, n, n) · diverged (N,) bool (frozen runs).
-    ``x`` and ``P`` are updated in place (no allocation per step): copy what you want to keep.
+    ``x`` and ``P`` are updated in place (no allocation per step): copy what you want to keep. ``P`` is one array
+    for the filter's life (assigning copies into it); with the numba backend its contents are refreshed when ``.P``
+    is read, not by predict/update themselves: re-read ``.P`` after a step rather than holding on to it.
     pd_check_every: predicts between Cholesky tests of P (0: never; the sign and finiteness tests run every step).
     chunk_runs: runs stepped together by the numpy backend (0: all); ~128 keeps one chunk's ~30 kB/run of scratch
-    arrays in L2 (the numba kernels work one run at a time and ignore it).
+    arrays in L2 (the numba kernels work in groups of runs, :func:`_lanes`, and ignore it).
     backend: ``"numba"`` (compiled per-run kernels, :mod:`navbench._ekf_kernels`) or ``"numpy"`` (the reference
     path); ``None`` takes :data:`DEFAULT_BACKEND`, else numba when it imports. Both give the same results to rounding.
     """
@@ -782,7 +825,16 @@ class ErrorStateEKF:
         P0 = np.asarray(P0, dtype=float)
         n_runs = n_runs or (P0.shape[0] if P0.ndim == 3 else 1)
         P = np.broadcast_to(P0, (n_runs, layout.size, layout.size))
-        self.P = 0.5 * (P + P.transpose(0, 2, 1))
+        self._P = 0.5 * (P + P.transpose(0, 2, 1))  # runs-first P: the state (numpy), a lazy view of _P_g (numba)
+        # numba: P lives runs-last in groups of the kernels' lane count, (n_groups, n, n, lanes), so that predict
+        # and update read and write it in place; ``.P`` copies it out when read (cached until the next predict or
+        # update) and a read or assigned ``.P`` (which the caller may write) is copied back in before the next one.
+        self._P_g: np.ndarray | None = None
+        self._P_fresh, self._P_dirty = True, False
+        if self._kernels is not None:
+            lanes = _lanes(n_runs)
+            self._P_g = np.empty((-(-n_runs // lanes), layout.size, layout.size, lanes))
+            self._kernels.runs_to_groups(self._P, self._P_g)
         self.x = np.zeros((n_runs, layout.size))
         self.diverged = np.zeros(n_runs, bool)
         self.pd_check_every = pd_check_every
@@ -794,27 +846,51 @@ class ErrorStateEKF:
         self._update_plans: dict = {}
         self._slices, _ = _block_slices(layout)
         with np.errstate(invalid="ignore", over="ignore"):
-            var = np.diagonal(self.P, axis1=1, axis2=2)
-            self.diverged |= ~np.isfinite(self.P.reshape(n_runs, -1).sum(axis=1)) | (var < 0).any(axis=1)
+            var = np.diagonal(self._P, axis1=1, axis2=2)
+            self.diverged |= ~np.isfinite(self._P.reshape(n_runs, -1).sum(axis=1)) | (var < 0).any(axis=1)
         self._check_pd()
 
     @property
     def n_runs(self) -> int:
         return self.x.shape[0]
 
+    @property
+    def P(self) -> np.ndarray:
+        """Covariance ``(N, n, n)``. The same array every time; writes into it take effect at the next predict or
+        update. numba backend: a copy out of the kernels' runs-last layout, made when first read after a step."""
+        self._P_dirty = self._P_g is not None  # the caller may write it: copy it back in before the next kernel
+        return self._read_P()
+
+    @P.setter
+    def P(self, value) -> None:
+        np.copyto(self._P, value)  # broadcasts; the filter keeps owning one C-contiguous array
+        self._P_fresh, self._P_dirty = True, self._P_g is not None
+
+    def _read_P(self) -> np.ndarray:
+        """The runs-first P for reading inside the filter (not marked as handed out)."""
+        if not self._P_fresh:
+            self._kernels.groups_to_runs(self._P_g, self._P)
+            self._P_fresh = True
+        return self._P
+
+    def _kernel_P(self) -> np.ndarray:
+        """The runs-last P the kernels are about to write: the caller's writes into ``.P`` copied in first."""
+        if self._P_dirty:
+            self._kernels.runs_to_groups(self._P, self._P_g)
+            self._P_dirty = False
+        self._P_fresh = False  # valid again only once copied out after this kernel
+        return self._P_g
+
     # -- predict ----------------------------------------------------------------------------------------------
     def predict(self, model: ErrorModel | Sequence[ErrorModel], dt: float) -> None:
         """Propagate ``x, P`` over ``dt`` s with the continuous model(s); several are merged by :func:`merge_models`."""
         if not isinstance(model, ErrorModel):
             model = merge_models(model)
-        key = (tuple(model.F), tuple(model.G), tuple(model.psd))
-        plan = self._predict_plans.get(key)
         if self._kernels is not None:
-            if plan is None:
-                plan = self._predict_plans[key] = _KernelPredictPlan(self.layout, model)
-            self._own_arrays()
-            plan.run(self._kernels.predict, self.x, self.P, self.diverged, model, dt)
+            self._kernels.predict(*self._predict_args(model, dt))
         else:
+            key = (tuple(model.F), tuple(model.G), tuple(model.psd))
+            plan = self._predict_plans.get(key)
             if plan is None:
                 plan = self._predict_plans[key] = _PredictPlan(self.layout, model)
             for runs in self._chunks():
@@ -823,8 +899,24 @@ class ErrorStateEKF:
         if self.pd_check_every and self._n_predicts % self.pd_check_every == 0:
             self._check_pd()
 
+    def _predict_args(self, model: ErrorModel, dt: float) -> tuple:
+        key = (tuple(model.F), tuple(model.G), tuple(model.psd))
+        plan = self._predict_plans.get(key)
+        if plan is None:
+            plan = self._predict_plans[key] = _KernelPredictPlan(self.layout, model)
+        self._own_arrays()
+        return plan.kernel_args(self.x, self._kernel_P(), self.diverged, model, dt)
+
+    def _update_args(self, result: AidingResult) -> tuple[tuple, UpdateStats]:
+        key = (tuple(result.H), tuple(result.cross_cov))
+        plan = self._update_plans.get(key)
+        if plan is None:
+            plan = self._update_plans[key] = _UpdatePlan(self.layout, *key)
+        self._own_arrays()
+        return plan.kernel_args(self.x, self._kernel_P(), self.diverged, result)
+
     def _predict_chunk(self, plan: _PredictPlan, model: ErrorModel, dt: float, runs: slice) -> None:
-        x, P, diverged = self.x[runs], self.P[runs], self.diverged[runs]  # views
+        x, P, diverged = self.x[runs], self._P[runs], self.diverged[runs]  # views
         with np.errstate(invalid="ignore", over="ignore"):  # frozen or diverging runs are screened here
             D, dx = plan.run(x, P, model, dt)
             ok = np.isfinite(D.reshape(D.shape[0], -1).sum(axis=1))
@@ -850,20 +942,21 @@ class ErrorStateEKF:
         ``cross_cov`` is ``M = E[w vᵀ]`` with ``w`` the discrete process noise that the last :meth:`predict` added
         (state units, the noise behind its Qd) and ``v`` this residual's noise.
         """
+        if self._kernels is not None:
+            args, stats = self._update_args(result)
+            self._kernels.update(*args)
+            return stats
         key = (tuple(result.H), tuple(result.cross_cov))
         plan = self._update_plans.get(key)
         if plan is None:
             plan = self._update_plans[key] = _UpdatePlan(self.layout, *key)
-        if self._kernels is not None:
-            self._own_arrays()
-            return plan.run_kernel(self._kernels.update, self.x, self.P, self.diverged, result)
         parts = [self._update_chunk(plan, _result_runs(result, runs, self.n_runs), runs) for runs in self._chunks()]
         if len(parts) == 1:
             return parts[0]
         return UpdateStats(*(np.concatenate([getattr(p, f) for p in parts]) for f in UpdateStats.__dataclass_fields__))
 
     def _update_chunk(self, plan: _UpdatePlan, result: AidingResult, runs: slice) -> UpdateStats:
-        x, P, diverged = self.x[runs], self.P[runs], self.diverged[runs]  # views
+        x, P, diverged = self.x[runs], self._P[runs], self.diverged[runs]  # views
         active = np.asarray(result.valid, bool) & ~diverged
         gated = np.zeros_like(active)
         with np.errstate(invalid="ignore", over="ignore"):
@@ -886,9 +979,9 @@ class ErrorStateEKF:
         return _stats(nu, S, nis, applied, gated)
 
     def _own_arrays(self) -> None:
-        """The kernels write ``x, P, diverged`` in place and need them C-contiguous and writable (a caller may have
-        rebound one, e.g. ``ekf.P = P.copy()`` of a transposed view): re-own them if not, once."""
-        for name, dtype in (("x", np.float64), ("P", np.float64), ("diverged", np.bool_)):
+        """The kernels write ``x, diverged`` in place and need them C-contiguous and writable (a caller may have
+        rebound one, e.g. ``ekf.x = x.copy()`` of a transposed view): re-own them if not, once."""
+        for name, dtype in (("x", np.float64), ("diverged", np.bool_)):
             arr = getattr(self, name)
             if not (arr.flags.c_contiguous and arr.flags.writeable and arr.dtype == dtype):
                 setattr(self, name, np.array(arr, dtype=dtype, order="C"))
@@ -929,7 +1022,8 @@ class ErrorStateEKF:
         active = ~self.diverged
         if not active.any():
             return
-        P = self.P[active] if not active.all() else self.P
+        P = self._read_P()
+        P = P[active] if not active.all() else P
         n_runs, n = P.shape[:2]
         var = P.diagonal(0, 1, 2)
         scale = 1.0 / np.sqrt(np.where(var > 0, var, 1.0))

@@ -691,3 +691,43 @@ def test_numba_backend_rejects_wrongly_shaped_blocks():
         ekf.predict(model, DT)
     with pytest.raises(ValueError):
         ekf.update(aiding_result(4, 9))  # 4 runs for a filter of 3
+
+
+@pytest.mark.usefixtures("backend")
+def test_writes_into_P_and_x_take_effect():
+    """``.P`` is one array: in-place writes and assignments reach the next predict (numba: the lazily synchronised
+    runs-last copy), and the array holds the new P when read after it. Oracle: the dense predict on the edited P."""
+    n_runs = 37
+    model = ins_model(n_runs)
+    ekf = ErrorStateEKF(LAYOUT18, ins_P0(n_runs))
+    P = ekf.P
+    assert ekf.P is P
+    P[3] *= 2.0  # in place, through the array that .P returned
+    ekf.x[5] = 0.01
+    F, Qc = model_to_dense(model, LAYOUT18, n_runs)
+    x_ref, P_ref = predict_dense(ekf.x, ekf.P, *discretize_taylor(F, Qc, DT))
+    ekf.predict(model, DT)
+    assert ekf.P is P
+    assert_rel(ekf.P, P_ref, 1e-12)  # 1e-12: the same series summed in another order (as the tests above)
+    assert_rel(ekf.x + 1.0, x_ref + 1.0, 1e-12)  # + 1: x is zero in most runs
+    ekf.P = ins_P0(n_runs, seed=9)  # assignment copies into the filter's array
+    x_ref, P_ref = predict_dense(ekf.x, ekf.P, *discretize_taylor(F, Qc, DT))
+    ekf.predict(model, DT)
+    assert_rel(ekf.P, P_ref, 1e-12)
+    assert_rel(ekf.x + 1.0, x_ref + 1.0, 1e-12)
+
+
+@needs_numba
+def test_numba_backend_rejects_wrongly_shaped_aiding_blocks():
+    """The update kernel does not check bounds: the packer checks H, M and R shapes before it runs."""
+    ekf = ErrorStateEKF(LAYOUT18, ins_P0(3), backend="numba")
+    for field, key in (("H", "att"), ("cross_cov", "vel")):
+        result = aiding_result(3, 9)
+        getattr(result, field)[key] = getattr(result, field)[key][:, :2]
+        with pytest.raises(ValueError, match="shape"):
+            ekf.update(result)
+    result = aiding_result(3, 9)
+    with pytest.raises(ValueError, match="shape"):
+        ekf.update(AidingResult(z=result.z, H=result.H, R=result.R[:, :8, :8], valid=result.valid,
+                                cross_cov=result.cross_cov))
+    assert not ekf.diverged.any()
