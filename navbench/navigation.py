@@ -139,7 +139,7 @@ class NavigationSystem:
         prop_params.setdefault("gyro_bias_walk_psd", noise.gyro_bias_walk_psd)
         self.propagator = registry.create("propagator", strategy.propagator.id, **prop_params)
 
-        setup = RunSetup(streams.n_runs, streams, scenario.data, registry, self.propagator)
+        setup = RunSetup(streams.n_runs, streams, scenario.data, registry, self.propagator, sensor_models)
         self.sources = [registry.create("aiding", spec.id, setup=setup, **spec.params) for spec in strategy.aiding]
         extra = tuple(block for src in self.sources for block in getattr(src, "extra_states", ()))
         self.layout = ErrorLayout(BASE_ERROR_BLOCKS).extended(extra)

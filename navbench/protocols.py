@@ -252,7 +252,8 @@ class RunSetup:
 
     n_runs · streams: the batch's per-run random streams (:class:`navbench.rng.RunStreams`) · scenario: the validated
     scenario mapping · registry: to build other components (the VD source builds the run's perturbed plant) ·
-    propagator: the batch's INS.
+    propagator: the batch's INS · sensor_models: the scenario's sensor objects already built for the batch
+    ({id: model}; :meth:`sensor` builds any that are missing).
     """
 
     n_runs: int
@@ -260,6 +261,18 @@ class RunSetup:
     scenario: Mapping[str, Any]
     registry: Any
     propagator: Any = None
+    sensor_models: dict[str, Any] = field(default_factory=dict)
+
+    def sensor(self, sensor_id: str, needed_by: str) -> Any:
+        """The scenario's sensor model ``sensor_id``; a ConfigError naming ``needed_by`` when it has no such table."""
+        if sensor_id not in self.sensor_models:
+            params = self.scenario["sensors"].get(sensor_id)
+            if params is None:
+                from navbench.errors import ConfigError
+
+                raise ConfigError(f"sensors.{sensor_id}: missing; {needed_by} needs a [sensors.{sensor_id}] table")
+            self.sensor_models[sensor_id] = self.registry.create("sensor", sensor_id, **params)
+        return self.sensor_models[sensor_id]
 
 
 @runtime_checkable

@@ -13,7 +13,6 @@ from __future__ import annotations
 import numpy as np
 
 from navbench import so3
-from navbench.errors import ConfigError
 from navbench.protocols import AidingResult, RunSetup, StepContext
 
 TESLA_TO_NT = 1e9
@@ -25,12 +24,9 @@ class MagnetometerAiding:
     extra_states: tuple[tuple[str, int], ...] = ()
 
     def __init__(self, setup: RunSetup, sensor: str = "magnetometer", name: str = "magnetometer"):
-        params = setup.scenario["sensors"].get(sensor)
-        if params is None:
-            raise ConfigError(f"aiding magnetometer needs a [sensors.{sensor}] table in the scenario")
+        mag = setup.sensor(sensor, needed_by="aiding magnetometer")
         self.name = name
         self.sensor_id = sensor
-        mag = setup.registry.create("sensor", sensor, **params)
         self.field_e_nt = np.asarray(mag.field_e_t, dtype=float) * TESLA_TO_NT
         sigma_nt = float(mag.noise_sd_t) * TESLA_TO_NT
         self.R = sigma_nt**2 * np.eye(3)

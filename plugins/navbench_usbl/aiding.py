@@ -37,12 +37,9 @@ class UsblTightAiding:
         if not 0.0 <= gate_probability < 1.0:
             raise ConfigError(f"aiding.usbl_tight.gate_probability = {gate_probability!r}: must be in [0, 1) "
                               "(0 disables gating)")
-        params = setup.scenario["sensors"].get(sensor)
-        if params is None:
-            raise ConfigError(f"aiding usbl_tight needs a [sensors.{sensor}] table in the scenario")
+        usbl = setup.sensor(sensor, needed_by="aiding usbl_tight")
         self.name = name
         self.sensor_id = sensor
-        usbl = setup.registry.create("sensor", sensor, **params)
         self.transponder_e = usbl.transponder_e
         self.receivers_b = usbl.receivers_b
         self.R = np.asarray(usbl.measurement_covariance(), dtype=float)

@@ -124,8 +124,7 @@ class VehicleDynamicsAiding:
                            ("current_walk_psd", current_walk_psd)):
             if not value >= 0:
                 raise ConfigError(f"aiding.vehicle_dynamics.{key} = {value!r}: must be >= 0")
-        if actuators not in setup.scenario["sensors"]:
-            raise ConfigError(f"aiding vehicle_dynamics needs a [sensors.{actuators}] table (measured f_ctrl)")
+        setup.sensor(actuators, needed_by="aiding vehicle_dynamics (measured f_ctrl)")
         self.name = name
         self.actuators = actuators
         self.cross_covariance = bool(cross_covariance)
@@ -211,7 +210,7 @@ class VehicleDynamicsAiding:
             psd["current_walk"] = np.full(2, self.current_walk_psd)
         # Linearise at the new a-priori estimate, for this step's residual and next step's F rows.
         vel_r = self._vel_rel_b(ctx.nav)
-        self._f_v, self._f_w, self._jac = plant_jacobians(self.plant, vel_r, self.omega_b, ctx.nav.mat_eb, fctrl)
+        self._f_v, _, self._jac = plant_jacobians(self.plant, vel_r, self.omega_b, ctx.nav.mat_eb, fctrl)
         return ErrorModel(F=F, G=G, psd=psd)
 
     def _rk4(self, omega, vel_vd, vel_b, mat, fctrl):
