@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from navbench import hookimpl, so3, testing
+from navbench.errors import ConfigError
 from navbench.plugins import load_registry
 from navbench.protocols import AidingResult, ErrorModel
 from navbench_magnetometer.aiding import MagnetometerAiding
@@ -26,10 +27,21 @@ def _strategy_params(registry, source_id: str) -> dict:
 
 
 REGISTRY = load_registry()
+
+
 @pytest.mark.parametrize("check", testing.all_checks(), ids=lambda c: c.__name__)
 @pytest.mark.parametrize("source_id", REGISTRY.ids("aiding"))
 def test_registered_source_conforms(kit, source_id, check):
-    check(REGISTRY.get("aiding", source_id).obj, kit, _strategy_params(REGISTRY, source_id))
+    """Every registered source, third-party ones included, on the paper scenario. A third-party source that needs a
+    sensor the paper scenario lacks (e.g. examples/navbench-depth's gauge, once installed) is skipped with the reason:
+    it runs the kit in its own tests on its own scenario (docs/authoring.md). navbench's own sources never skip."""
+    component = REGISTRY.get("aiding", source_id)
+    try:
+        check(component.obj, kit, _strategy_params(REGISTRY, source_id))
+    except ConfigError as exc:
+        if component.distribution == "navbench" or "missing" not in str(exc):
+            raise
+        pytest.skip(f"{source_id} ({component.distribution}) needs what the paper scenario lacks: {exc}")
 
 
 def test_vehicle_dynamics_builds_with_its_defaults(kit):
