@@ -110,6 +110,7 @@ def resolve_scenario(raw: Mapping[str, Any], registry, source: str = "") -> Scen
         mission = check_factory_table("truth.mission", truth["mission"], mission_type())
         if "duration_s" in mission:
             raise ConfigError("truth.mission.duration_s: set the duration in scenario.duration_s")
+        mission_type()(**mission)  # the plant's own range checks, now rather than when the truth is flown
         truth["mission"] = mission
     current = check_table("truth.current", truth["current"], CURRENT_FIELDS)
     window_given = {"start_s", "end_s"} & set(truth["current"])

@@ -136,6 +136,11 @@ BAD = [
     ("unknown-sensor", ("sensors", "usbll"), {"rate_hz": 1.0},
      ("[sensors.usbll]: unknown sensor id 'usbll'", "registered sensor ids: actuators, imu, magnetometer, usbl",
       "did you mean 'usbl'?")),
+    # mission parameters out of what the surrogate can fly (checked by the plant's mission type at load time)
+    ("mission-too-fast", ("truth", "mission", "cruise_speed_mps"), 3.0,
+     ("truth.mission.cruise_speed_mps = 3.0", "allowed range is (0, 2.6]")),
+    ("mission-negative-period", ("truth", "mission", "weave_period_s"), -40.0,
+     ("truth.mission.weave_period_s = -40.0", "allowed range is (0, 100000]")),
     # rate ratios that are not whole numbers
     ("filter-rate-ratio", ("scenario", "filter_rate_hz"), 30.0,
      ("scenario.filter_rate_hz = 30.0", "must divide scenario.imu_rate_hz (100.0) into a whole number")),

@@ -23,6 +23,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from navbench.errors import ConfigError
 from navbench.so3 import angle_wrap, euler_from_mat, mat_from_euler
 from navbench.truth import ActuatorModel, Current, VehicleState, generate_truth
 from navbench.units import DEG
@@ -51,6 +52,24 @@ class MissionParameters:
     weave_amplitude_deg: float = 25.0
     weave_period_s: float = 40.0
     max_pitch_deg: float = 20.0
+
+    #: Allowed ranges ``(minimum, maximum, minimum excluded)``: what the surrogate and its autopilot can fly (the
+    #: propeller tops out at 2.6 m/s; the fins saturate beyond ~30° of commanded pitch; a heading weave needs a period).
+    RANGES = {
+        "initial_depth_m": (0.0, 1000.0, False), "cruise_speed_mps": (0.0, 2.6, True),
+        "rise_start_s": (0.0, 1e5, False), "rise_height_m": (0.0, 100.0, False),
+        "rise_duration_s": (0.0, 1e5, True), "dive_start_s": (0.0, 1e5, False), "dive_rate_mps": (-1.0, 1.0, False),
+        "weave_start_s": (0.0, 1e5, False), "weave_amplitude_deg": (0.0, 90.0, False),
+        "weave_period_s": (0.0, 1e5, True), "max_pitch_deg": (0.0, 30.0, True),
+        "mean_heading_deg": (-360.0, 360.0, False),
+    }
+
+    def __post_init__(self):
+        for key, (low, high, exclusive) in self.RANGES.items():
+            value = getattr(self, key)
+            if not (low < value <= high if exclusive else low <= value <= high):
+                raise ConfigError(f"truth.mission.{key} = {value!r}: allowed range is "
+                                  f"{'(' if exclusive else '['}{low:g}, {high:g}]")
 
     def depth_reference(self, t: float) -> tuple[float, float]:
         """Depth reference z_ref (m, down) and its rate (m/s) at time t."""
