@@ -10,20 +10,28 @@
     consistency.csv   fraction of time the run-averaged NEES / NIS lie in their chi-square band
     cost.csv          compute time per cell, per run and per run-step; sessions.csv: wall time, executor
     provenance.json   config hash, seed, runs, plugins with versions, git commit, command lines
-    figures/*.png     paper Figs. 3–9, NEES, NIS
+    sweep.csv         (matrices with sweeps) each chosen metric per cell against the swept value, mean and t-interval
+    figures/*.png     paper Figs. 3–9, NEES, NIS; sweep_<name>_<metric>.png and sweep_<name>_time.png with sweeps
 
 Each cell is loaded, reduced over runs (:func:`summarize_cell`) and released before the next is read, so a
 300-run matrix needs one cell's dataset in memory at a time. Definitions of every number are in
 ``docs/report.md``; the paper's numbers, with the sentence each comes from, are in :data:`PAPER_CLAIMS`.
+
+Drifts use each cell's own USBL outages (the base scenario with the cell's scenario-sweep values applied,
+:func:`cell_scenario`), so under an outage sweep every cell is measured over its own windows. The paper's headline
+table and Figs. 4–9 show only the cells at the paper's configuration (:func:`in_paper_configuration`); the Sweeps
+section (:func:`sweep_table`) shows every cell against its swept value.
 """
 
 from __future__ import annotations
 
 import base64
+import copy
 import datetime as _dt
 import html
 import json
 import math
+import numbers
 import shlex
 import sys
 import warnings
@@ -36,6 +44,7 @@ import numpy as np
 
 from navbench import metrics
 from navbench.errors import ConfigError
+from navbench.matrix import STRATEGY_SWEEP_ROOTS
 from navbench.store import list_cells, open_cell, read_manifest, read_runs
 
 #: Relative difference from the paper above which a number is flagged "differs" (issue 6).
@@ -46,6 +55,13 @@ DEFAULT_BASELINE = "unaided"
 PROBABILITY = 0.95
 #: Aiding-source id of the embedded vehicle dynamics (its ``level`` parameter picks the paper's numbers).
 VD_SOURCE = "vehicle_dynamics"
+#: The strategy-sweep parameter of the VD perturbation level (an int level 0–3 or a float relative 1σ).
+VD_LEVEL_PARAM = f"aiding.{VD_SOURCE}.level"
+#: Relative 1σ of the VD model's hydrodynamic coefficients at the paper's levels (§V-B: 3 %, 10 %, 30 %; level 0 is
+#: the nominal model). A float level equal to one of these is that level (the same draws, the same numbers).
+LEVEL_SIGMA: Mapping[int, float] = {0: 0.0, 1: 0.03, 2: 0.10, 3: 0.30}
+#: The levels the paper reports (its headline claims are keyed by these).
+PAPER_LEVELS = (1, 2, 3)
 
 
 @dataclass(frozen=True)
@@ -104,7 +120,7 @@ class CellSummary:
 
     id: str
     strategy: str
-    level: int | None
+    level: int | float | None  #: the VD aiding's ``level`` as configured (int level or float relative 1σ)
     is_vd: bool
     n_runs: int
     n_diverged: int
@@ -127,35 +143,73 @@ class CellSummary:
     def label(self) -> str:
         return self.id
 
+    @property
+    def paper_level(self) -> int | None:
+        """The paper's level (0–3) this cell's VD model corresponds to (:func:`paper_level`), None if none."""
+        return paper_level(self.level)
 
-def strategy_level(strategy_config: Mapping[str, Any]) -> int | None:
-    """The VD perturbation level of a strategy (its ``vehicle_dynamics`` aiding's ``level``), or None."""
+
+def strategy_level(strategy_config: Mapping[str, Any]) -> int | float | None:
+    """The VD perturbation level of a strategy (its ``vehicle_dynamics`` aiding's ``level``: an int level or a float
+    relative 1σ, as configured), or None."""
     for aiding in strategy_config.get("aiding", []):
         if aiding.get("id") == VD_SOURCE:
             level = aiding.get("level")
-            return int(level) if level is not None else None
+            if level is None or isinstance(level, bool):
+                return None
+            return int(level) if isinstance(level, numbers.Integral) else float(level)
     return None
 
 
-def window_drifts(pos_err: np.ndarray, time_s: np.ndarray, outages_s: Sequence[Sequence[float]]):
+def paper_level(level: int | float | None) -> int | None:
+    """The paper's level (0–3) of a VD ``level``: an int level itself, a float relative 1σ equal to a level's σ
+    (:data:`LEVEL_SIGMA`: 0.03 is level 1) that level; None for any other σ (the paper has no number for it)."""
+    if level is None or isinstance(level, bool):
+        return None
+    if isinstance(level, numbers.Integral):
+        return int(level)
+    for k, sigma in LEVEL_SIGMA.items():
+        if math.isclose(float(level), sigma, rel_tol=1e-9, abs_tol=1e-12):
+            return k
+    return None
+
+
+def level_sigma(level: int | float) -> float:
+    """The relative 1σ of a VD ``level`` (an int level through :data:`LEVEL_SIGMA`, a float is the σ itself)."""
+    if isinstance(level, numbers.Integral) and not isinstance(level, bool):
+        return LEVEL_SIGMA.get(int(level), float("nan"))
+    return float(level)
+
+
+def window_drifts(pos_err: np.ndarray, time_s: np.ndarray, outages_s: Sequence[Sequence[float]],
+                  named: Mapping[str, Sequence[float]] | None = None):
     """Per-run drift over each outage window i (1-based): a DataFrame with, per window,
 
     ``drift_ne_outage<i>_m`` = |Δδp_NE| (horizontal drift vector's length) and ``drift_e_outage<i>_m`` = |Δδp_E|
     (the paper's "drift in y"), Δ = change over the window (:func:`navbench.metrics.window_change`). (N, T, 3) → N rows.
+    ``named``: more windows ``key → [t0, t1]`` (s), giving ``drift_ne_<key>_m`` and ``drift_e_<key>_m`` (a window with
+    t0 = t1 gives exactly 0: a zero-length outage has no drift).
     """
     import pandas as pd
 
+    windows = {f"outage{i}": w for i, w in enumerate(outages_s, start=1)}
+    windows.update(named or {})
     columns = {}
-    for i, window in enumerate(outages_s, start=1):
+    for key, window in windows.items():
         change = metrics.window_change(pos_err, time_s, tuple(window))
-        columns[f"drift_ne_outage{i}_m"] = np.linalg.norm(change[:, :2], axis=1)
-        columns[f"drift_e_outage{i}_m"] = np.abs(change[:, 1])
-    return pd.DataFrame(columns)
+        columns[f"drift_ne_{key}_m"] = np.linalg.norm(change[:, :2], axis=1)
+        columns[f"drift_e_{key}_m"] = np.abs(change[:, 1])
+    return pd.DataFrame(columns, index=pd.RangeIndex(pos_err.shape[0]))
 
 
 def summarize_cell(ds, settle_s: float, outages_s: Sequence[Sequence[float]],
-                   probability: float = PROBABILITY) -> CellSummary:
-    """Reduce one cell dataset (``navbench.store.open_cell``) to a :class:`CellSummary`."""
+                   probability: float = PROBABILITY,
+                   named_windows: Mapping[str, Sequence[float]] | None = None) -> CellSummary:
+    """Reduce one cell dataset (``navbench.store.open_cell``) to a :class:`CellSummary`.
+
+    outages_s: the cell's own USBL outages ``[[t0, t1], ...]`` (s; :func:`cell_outages`), over which the per-run
+    drifts are taken · named_windows: more drift windows (see :func:`window_drifts`), e.g. a swept outage.
+    """
     time_s = ds["time"].values
     diverged = ds["diverged"].values.astype(bool)
     settled = time_s >= settle_s
@@ -190,7 +244,7 @@ def summarize_cell(ds, settle_s: float, outages_s: Sequence[Sequence[float]],
         }
         if f"gated_{source}" in ds:
             gated[source] = int(ds[f"gated_{source}"].values.sum())
-    per_run = window_drifts(ds["pos_err"].values, time_s, outages_s)
+    per_run = window_drifts(ds["pos_err"].values, time_s, outages_s, named_windows)
     per_run.insert(0, "run", ds["run"].values)
     config = json.loads(ds.attrs.get("strategy_config", "{}") or "{}")
     return CellSummary(
@@ -203,16 +257,277 @@ def summarize_cell(ds, settle_s: float, outages_s: Sequence[Sequence[float]],
 
 # -- tables ----------------------------------------------------------------------------------------------------------
 
-def _windows(config: Mapping[str, Any]) -> dict[str, Any]:
-    """The USBL outages and the current window of the matrix's base scenario (for shading and the drifts)."""
-    scenario = config["scenario"]
-    outages: list[list[float]] = []
+def _outages(scenario: Mapping[str, Any]) -> list[list[float]]:
+    """The outage windows ``[[t0, t1], ...]`` (s) of a resolved scenario's first sensor that has any."""
     for params in scenario.get("sensors", {}).values():
         if params.get("outages_s"):
-            outages = [list(map(float, w)) for w in params["outages_s"]]
-            break
+            return [list(map(float, w)) for w in params["outages_s"]]
+    return []
+
+
+def _windows(config: Mapping[str, Any]) -> dict[str, Any]:
+    """The USBL outages and the current window of the matrix's base scenario (for shading the time figures)."""
+    scenario = config["scenario"]
     current = dict(scenario.get("truth", {}).get("current", {}))
-    return {"outages_s": outages, "current": current if current.get("speed_mps", 0.0) > 0.0 else None}
+    return {"outages_s": _outages(scenario), "current": current if current.get("speed_mps", 0.0) > 0.0 else None}
+
+
+def _get_leaf(data: Mapping[str, Any], dotted: str) -> Any:
+    node: Any = data
+    for key in dotted.split("."):
+        if not isinstance(node, Mapping) or key not in node:
+            return None
+        node = node[key]
+    return node
+
+
+def cell_scenario(config: Mapping[str, Any], cell_entry: Mapping[str, Any]) -> dict[str, Any]:
+    """A cell's scenario: the manifest's base scenario with the cell's scenario-sweep values set (its leaves only).
+
+    config: the manifest's ``config`` · cell_entry: its ``cells.<id>`` (``params``: sweep name → value). Strategy
+    sweeps do not change the scenario.
+    """
+    data = copy.deepcopy(dict(config["scenario"]))
+    params = cell_entry.get("params", {})
+    for sweep in config.get("sweeps", []):
+        if sweep["name"] not in params or sweep["param"].split(".", 1)[0] in STRATEGY_SWEEP_ROOTS:
+            continue
+        *parents, leaf = sweep["param"].split(".")
+        node = data
+        for key in parents:
+            node = node.setdefault(key, {})
+        node[leaf] = copy.deepcopy(params[sweep["name"]])
+    return data
+
+
+def cell_outages(config: Mapping[str, Any], cell_entry: Mapping[str, Any]) -> list[list[float]]:
+    """A cell's own USBL outage windows (s): the base scenario's, or the swept value under an outage sweep."""
+    return _outages(cell_scenario(config, cell_entry))
+
+
+def _strategy_param(strategy: Mapping[str, Any], param: str) -> Any:
+    """The value of a strategy-sweep parameter (``aiding.<source>.<key>`` / ``propagator.<key>``) in a strategy."""
+    root, *rest = param.split(".")
+    if root == "propagator":
+        return strategy.get("propagator", {}).get(rest[0])
+    for aiding in strategy.get("aiding", []):
+        if aiding.get("id") == rest[0]:
+            return aiding.get(rest[1])
+    return None
+
+
+def in_paper_configuration(config: Mapping[str, Any], cell_entry: Mapping[str, Any]) -> bool:
+    """Whether a cell is at the paper's configuration, so that the paper's numbers apply to it.
+
+    A cell no sweep applies to is. A scenario sweep must take the base scenario's value (the matrix file's own
+    tables are the paper's scenario); the VD level sweep a value that is one of the paper's levels 1–3 (an int, or
+    its relative σ, :func:`paper_level`); any other strategy sweep the strategy's own (un-swept) value.
+    """
+    params = cell_entry.get("params", {})
+    strategy = config.get("strategies", {}).get(cell_entry.get("strategy"), {})
+    for sweep in config.get("sweeps", []):
+        if sweep["name"] not in params:
+            continue
+        value, param = params[sweep["name"]], sweep["param"]
+        if param == VD_LEVEL_PARAM:
+            if paper_level(value) not in PAPER_LEVELS:
+                return False
+        elif param.split(".", 1)[0] in STRATEGY_SWEEP_ROOTS:
+            if value != _strategy_param(strategy, param):
+                return False
+        elif value != _get_leaf(config["scenario"], param):
+            return False
+    return True
+
+
+# -- sweeps ----------------------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class SweepAxis:
+    """How one ``[[matrix.sweep]]`` is drawn: each value's position ``x`` on the figures' horizontal axis.
+
+    numeric: x is the value itself (numbers; the VD level as its relative 1σ), the swept outage's length (an outage
+    sweep, see :func:`swept_outage_windows`) or the label read as a number; otherwise the values are categories at
+    x = 0, 1, … with their labels as ticks · windows: per value, the swept outage ``(t0, t1)`` (s), else empty ·
+    marks: ``(x, text)`` of the paper's configuration on the axis.
+    """
+
+    name: str
+    param: str
+    values: tuple[Any, ...]
+    labels: tuple[str, ...]
+    x: tuple[float, ...]
+    numeric: bool
+    title: str
+    windows: tuple[tuple[float, float], ...] = ()
+    marks: tuple[tuple[float, str], ...] = ()
+
+    @property
+    def on_strategy(self) -> bool:
+        return self.param.split(".", 1)[0] in STRATEGY_SWEEP_ROOTS
+
+    def index(self, value: Any) -> int:
+        return self.values.index(value)
+
+    @property
+    def drift_key(self) -> str | None:
+        """Window key of the swept outage's drift columns (``drift_ne_<key>_m``), None if it is not an outage sweep."""
+        return f"sweep_{self.name}" if self.windows else None
+
+    def cell_window(self, cell_entry: Mapping[str, Any]) -> tuple[float, float] | None:
+        """The swept outage of a cell (s), or None (not an outage sweep, or the sweep does not apply to it)."""
+        params = cell_entry.get("params", {})
+        if not self.windows or self.name not in params:
+            return None
+        return self.windows[self.index(params[self.name])]
+
+
+def swept_outage_windows(values: Sequence[Any]) -> tuple[tuple[float, float], ...] | None:
+    """The swept window of each value of an outage sweep, or None where the values do not sweep one window.
+
+    Each value is a list of windows ``[[t0, t1], ...]``. The windows every value has are fixed; each value may add at
+    most one more, and all added windows must start at the same t0: that window, of length L = t1 − t0, is the swept
+    outage. A value without it (L = 0: a window needs t0 < t1, so "no outage" is written by leaving it out) gets the
+    zero-length window (t0, t0), over which the drift is exactly 0.
+    """
+    try:
+        sets = [[(float(w[0]), float(w[1])) for w in v] for v in values]
+    except (TypeError, ValueError, IndexError):
+        return None
+    common = set.intersection(*(set(s) for s in sets)) if sets else set()
+    extras = [[w for w in s if w not in common] for s in sets]
+    if any(len(e) > 1 for e in extras) or not any(extras):
+        return None
+    starts = {e[0][0] for e in extras if e}
+    if len(starts) != 1:
+        return None
+    t0 = starts.pop()
+    return tuple(e[0] if e else (t0, t0) for e in extras)
+
+
+def _as_number(text: str) -> float | None:
+    try:
+        value = float(text)
+    except ValueError:
+        return None
+    return value if math.isfinite(value) else None
+
+
+def sweep_axes(config: Mapping[str, Any]) -> list[SweepAxis]:
+    """One :class:`SweepAxis` per sweep of the manifest's ``config`` (in file order)."""
+    axes = []
+    for sweep in config.get("sweeps", []):
+        param, name = sweep["param"], sweep["name"]
+        values, labels = tuple(sweep["values"]), tuple(sweep["labels"])
+        windows: tuple[tuple[float, float], ...] = ()
+        marks: list[tuple[float, str]] = []
+        is_number = all(isinstance(v, numbers.Real) and not isinstance(v, bool) for v in values)
+        if param == VD_LEVEL_PARAM and is_number:
+            # One axis for int levels and float σ alike: an int level sits at its σ (level 1 at 0.03).
+            x = tuple(level_sigma(v) for v in values)
+            numeric = all(math.isfinite(v) for v in x)
+            title = "relative 1σ of the VD model's hydrodynamic coefficients (1)"
+            marks = [(LEVEL_SIGMA[k], f"level {k}") for k in PAPER_LEVELS if min(x) <= LEVEL_SIGMA[k] <= max(x)]
+        elif is_number:
+            x, numeric, title = tuple(float(v) for v in values), True, f"{name} ({param})"
+        elif param.endswith("outages_s") and (found := swept_outage_windows(values)) is not None:
+            windows = found
+            x, numeric = tuple(t1 - t0 for t0, t1 in windows), True
+            title = f"length L (s) of the swept USBL outage [{windows[0][0]:g}, {windows[0][0]:g} + L] s"
+        elif all(_as_number(label) is not None for label in labels):
+            x, numeric, title = tuple(_as_number(label) for label in labels), True, f"{name} ({param})"
+        else:
+            x, numeric, title = tuple(float(i) for i in range(len(values))), False, f"{name} ({param})"
+        if not numeric:
+            x = tuple(float(i) for i in range(len(values)))
+        if param.split(".", 1)[0] not in STRATEGY_SWEEP_ROOTS:
+            base = _get_leaf(config["scenario"], param)
+            marks += [(x[j], "paper (base scenario)") for j, v in enumerate(values) if v == base]
+        axes.append(SweepAxis(name, param, values, labels, x, numeric, title, windows, tuple(marks)))
+    return axes
+
+
+def sweep_metrics(axis: SweepAxis) -> list[tuple[str, str, str]]:
+    """The metrics drawn against a sweep: (runs-table column, label, unit). The outage sweep adds its drift."""
+    chosen = [("pos_rms_m", "position RMS", "m")]
+    if axis.drift_key:
+        chosen.append((f"drift_ne_{axis.drift_key}_m", "horizontal drift over the swept outage |Δδp_NE|", "m"))
+    chosen.append(("yaw_rms_deg", "yaw RMS", "deg"))
+    return chosen
+
+
+def mean_interval(values: np.ndarray, probability: float = PROBABILITY) -> tuple[int, float, float, float, float]:
+    """(n, mean, sample sd, ci_low, ci_high) of the finite values: two-sided Student-t interval of the mean.
+
+    ``mean ± t_{n−1}((1+p)/2) · sd / √n``; NaN interval for n < 2, everything NaN for n = 0.
+    """
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    n = int(v.size)
+    if n == 0:
+        return 0, float("nan"), float("nan"), float("nan"), float("nan")
+    mean = float(np.mean(v))
+    if n < 2:
+        return n, mean, float("nan"), float("nan"), float("nan")
+    sd = float(np.std(v, ddof=1))
+    from scipy.stats import t as student_t
+
+    half = float(student_t.ppf(0.5 + probability / 2, n - 1)) * sd / math.sqrt(n)
+    return n, mean, sd, mean - half, mean + half
+
+
+def _paired(a: np.ndarray, b: np.ndarray) -> tuple[float, float, float]:
+    """:func:`navbench.metrics.paired_difference`, NaN where no run has both values (e.g. a missing outage)."""
+    ok = np.isfinite(np.asarray(a, dtype=float)) & np.isfinite(np.asarray(b, dtype=float))
+    if not ok.any():
+        return float("nan"), float("nan"), float("nan")
+    return metrics.paired_difference(np.asarray(a)[ok], np.asarray(b)[ok], PROBABILITY)
+
+
+def sweep_table(runs, summaries: Mapping[str, CellSummary], cells: Mapping[str, Mapping[str, Any]],
+                axes: Sequence[SweepAxis], baseline: str = DEFAULT_BASELINE):
+    """Each chosen metric of every cell against each sweep: mean over runs, t-interval, paired difference. → DataFrame.
+
+    runs: ``runs.parquet`` joined with the drift columns (one row per cell and run) · cells: the manifest's cells.
+    One row per (sweep, metric, cell), diverged runs left out. Columns: sweep, param, metric, column, unit, cell,
+    strategy, group (the cell's other sweeps, ``name=label``), applies (False: the sweep does not apply to the
+    strategy, drawn as a reference line), label, x, runs, mean, sd, ci_low, ci_high, half_width (the 95 %
+    t-interval of the mean over runs), baseline (the paired cell), diff_runs, diff_mean, diff_ci_low, diff_ci_high
+    (per-run cell − baseline on the same draws, runs diverged in either left out), diff_excludes_0.
+    """
+    import pandas as pd
+
+    by_name = {a.name: a for a in axes}
+    rows = []
+    for axis in axes:
+        for column, label, unit in sweep_metrics(axis):
+            if column not in runs:
+                continue
+            for cid, cell in summaries.items():
+                params = cells[cid].get("params", {})
+                applies = axis.name in params
+                j = axis.index(params[axis.name]) if applies else None
+                group = ", ".join(f"{k}={by_name[k].labels[by_name[k].index(v)]}" for k, v in params.items()
+                                  if k != axis.name and k in by_name)
+                kept = runs[(runs["cell"] == cid) & ~runs["diverged"].astype(bool)]
+                n, mean, sd, lo, hi = mean_interval(kept[column].to_numpy(), PROBABILITY)
+                base = match_baseline(cid, cells, baseline)
+                diff, dlo, dhi, dn = np.nan, np.nan, np.nan, 0
+                if base is not None and base != cid and base in summaries:
+                    a, b = _both_kept(runs, cid, base, [column])
+                    dn = int((np.isfinite(a[column].to_numpy()) & np.isfinite(b[column].to_numpy())).sum())
+                    diff, dlo, dhi = _paired(a[column].to_numpy(), b[column].to_numpy())
+                rows.append({
+                    "sweep": axis.name, "param": axis.param, "metric": label, "column": column, "unit": unit,
+                    "cell": cid, "strategy": cell.strategy, "group": group, "applies": applies,
+                    "label": axis.labels[j] if applies else "", "x": axis.x[j] if applies else np.nan,
+                    "runs": n, "mean": mean, "sd": sd, "ci_low": lo, "ci_high": hi,
+                    "half_width": (hi - lo) / 2 if np.isfinite(lo) else np.nan,
+                    "baseline": base if base != cid else "", "diff_runs": dn, "diff_mean": diff,
+                    "diff_ci_low": dlo, "diff_ci_high": dhi,
+                    "diff_excludes_0": bool(np.isfinite(dlo) and (dlo > 0 or dhi < 0)),
+                })
+    return pd.DataFrame(rows)
 
 
 def match_baseline(cell_id: str, cells: Mapping[str, Mapping[str, Any]], baseline: str) -> str | None:
@@ -276,10 +591,10 @@ def headline_table(runs, summaries: Mapping[str, CellSummary], cells: Mapping[st
     def add(metric: str, cell: CellSummary, value: float, unit: str, ci=(np.nan, np.nan), base: str | None = None,
             n: int | None = None, claim_key: str | None = None):
         claim = PAPER_CLAIMS.get(claim_key or metric)
-        key = None if cell.strategy == baseline else cell.level
+        key = None if cell.strategy == baseline else cell.paper_level
         paper = float(claim.values.get(key, np.nan)) if claim else np.nan
-        if claim and cell.strategy != baseline and not cell.is_vd:
-            paper = np.nan  # another non-VD strategy: the paper has no number for it
+        if claim and cell.strategy != baseline and (not cell.is_vd or key is None):
+            paper = np.nan  # a non-VD strategy, or a VD level the paper has no number for (not the baseline's)
         rows.append({
             "metric": metric, "strategy": cell.strategy, "navbench": float(value), "paper": paper, "unit": unit,
             "ci_low": float(ci[0]), "ci_high": float(ci[1]), "vs_paper": relative_difference(value, paper),
@@ -356,8 +671,7 @@ def paired_table(runs, summaries: Mapping[str, CellSummary], cells: Mapping[str,
         columns = [c for c in PAIRED_METRICS if c in runs]
         a, b = _both_kept(runs, cell.id, base, columns)
         for column in columns:
-            mean, lo, hi = (metrics.paired_difference(a[column].to_numpy(), b[column].to_numpy(), PROBABILITY)
-                            if len(a) else (np.nan, np.nan, np.nan))
+            mean, lo, hi = _paired(a[column].to_numpy(), b[column].to_numpy())
             label, unit = PAIRED_METRICS[column]
             rows.append({"cell": cell.id, "strategy": cell.strategy, "baseline": base, "metric": label,
                          "column": column, "unit": unit, "runs": len(a), "mean_cell": float(a[column].mean()),
@@ -373,11 +687,13 @@ def cells_table(runs, summaries: Mapping[str, CellSummary]):
     rows = []
     for cell in summaries.values():
         rows_c = runs[(runs["cell"] == cell.id) & ~runs["diverged"].astype(bool)]
-        row = {"cell": cell.id, "strategy": cell.strategy, "level": cell.level or "", "runs": cell.n_runs,
-               "diverged": cell.n_diverged}
+        row = {"cell": cell.id, "strategy": cell.strategy, "level": "" if cell.level is None else f"{cell.level:g}",
+               "runs": cell.n_runs, "diverged": cell.n_diverged}
         for column in ("pos_rms_m", "vel_rms_mps", "roll_rms_deg", "pitch_rms_deg", "yaw_rms_deg",
                        *(c for c in runs.columns if c.startswith(("drift_ne_", "drift_e_")))):
-            row[column] = metrics.pooled_rms(rows_c[column].to_numpy()) if column in rows_c else np.nan
+            values = rows_c[column].to_numpy(dtype=float) if column in rows_c else np.empty(0)
+            # All NaN: the cell has no such window (e.g. no second outage under an outage sweep).
+            row[column] = metrics.pooled_rms(values) if np.isfinite(values).any() else np.nan
         for source, count in cell.gated.items():
             row[f"gated_{source}"] = count
         rows.append(row)
@@ -503,6 +819,10 @@ class Report:
     provenance: dict[str, Any]
     notes: list[str]
     baseline_cell: str | None = None  #: the cell of the baseline strategy (None when absent)
+    sweep: Any = None  #: :func:`sweep_table` (None for a matrix without sweeps)
+    sweep_axes: list[SweepAxis] = field(default_factory=list)
+    paper_cells: list[str] = field(default_factory=list)  #: the cells at the paper's configuration
+    baseline: str = DEFAULT_BASELINE  #: the baseline strategy
 
     @property
     def n_differs(self) -> int:
@@ -538,11 +858,15 @@ def build_report(results_dir: str | Path, out_dir: str | Path | None = None, *, 
     config = manifest["config"]
     settle_s = float(config["matrix"].get("settle_s", 30.0))
     windows = _windows(config)
+    axes = sweep_axes(config)
 
     summaries: dict[str, CellSummary] = {}
     for cid in complete:
         ds = open_cell(results_dir, cid)
-        summaries[cid] = summarize_cell(ds, settle_s, windows["outages_s"])
+        entry = manifest["cells"][cid]
+        # Each cell's own outages (an outage sweep changes them), plus the swept outage of each outage sweep.
+        named = {a.drift_key: a.cell_window(entry) for a in axes if a.cell_window(entry) is not None}
+        summaries[cid] = summarize_cell(ds, settle_s, cell_outages(config, entry), named_windows=named)
         del ds  # one cell's dataset in memory at a time
     if not any(c.strategy == baseline for c in summaries.values()):
         notes.append(f"No complete {baseline!r} cell: no ratios or paired comparisons against it.")
@@ -552,17 +876,27 @@ def build_report(results_dir: str | Path, out_dir: str | Path | None = None, *, 
     runs = runs.drop(columns=[c for c in drifts.columns if c not in ("cell", "run") and c in runs.columns])
     runs = runs.merge(drifts, on=["cell", "run"], how="left")
 
-    headline = headline_table(runs, summaries, manifest["cells"], baseline)
+    # The paper's numbers apply only to the cells at its configuration (all of them without sweeps).
+    paper_cells = {cid: s for cid, s in summaries.items() if in_paper_configuration(config, manifest["cells"][cid])}
+    if axes:
+        notes.append(f"The matrix has {len(axes)} sweep(s): the paper comparison and Figs. 4–9 show only the "
+                     f"{len(paper_cells)} cell(s) at the paper's configuration ({', '.join(paper_cells) or 'none'}); "
+                     "the Sweeps section shows every cell against its swept value.")
+    headline = headline_table(runs, paper_cells, manifest["cells"], baseline)
     paired = paired_table(runs, summaries, manifest["cells"], baseline)
     cells = cells_table(runs, summaries)
     consistency = consistency_table(summaries, settle_s)
     cost, sessions = cost_tables(manifest)
     prov = provenance(manifest, results_dir)
+    sweep = sweep_table(runs, summaries, manifest["cells"], axes, baseline) if axes else None
 
     out.mkdir(parents=True, exist_ok=True)
     fig_dir = out / "figures"
-    colors = rf.cell_colors(list(summaries), next((c.id for c in summaries.values() if c.strategy == baseline), None))
-    ordered = list(summaries.values())
+    baseline_cell = next((c.id for c in paper_cells.values() if c.strategy == baseline),
+                         next((c.id for c in summaries.values() if c.strategy == baseline), None))
+    colors = rf.cell_colors(list(summaries), baseline_cell)
+    # Figs. 4–9, NEES and NIS: the paper's configuration (a sweep's every cell would be unreadable there).
+    ordered = list(paper_cells.values()) or list(summaries.values())
     figures: dict[str, Path] = {}
     if mission:
         try:
@@ -578,22 +912,41 @@ def build_report(results_dir: str | Path, out_dir: str | Path | None = None, *, 
     figures["nees"] = rf.plot_nees(ordered, fig_dir / "nees.png", windows, colors, PROBABILITY)
     if any(c.nis for c in ordered):
         figures["nis"] = rf.plot_nis(ordered, fig_dir / "nis.png", windows, colors, PROBABILITY)
+    strategies = list(dict.fromkeys(c.strategy for c in summaries.values()))
+    strategy_colors = rf.cell_colors(strategies, baseline if baseline in strategies else None)
+    for axis in axes:
+        for column, _label, _unit in sweep_metrics(axis):
+            rows = sweep[(sweep["sweep"] == axis.name) & (sweep["column"] == column)]
+            if len(rows):
+                figures[f"sweep:{axis.name}:{column}"] = rf.plot_sweep(
+                    rows, axis, fig_dir / f"sweep_{axis.name}_{_short(column)}.png", strategy_colors, baseline,
+                    PROBABILITY)
+        figures[f"sweep:{axis.name}:time"] = rf.plot_sweep_time(
+            list(summaries.values()), {cid: manifest["cells"][cid] for cid in summaries}, axis,
+            fig_dir / f"sweep_{axis.name}_time.png", windows, baseline)
 
     files = []
-    for name, table in (("headline", headline), ("paired", paired), ("cells", cells),
-                        ("consistency", consistency), ("cost", cost), ("sessions", sessions)):
+    tables = [("headline", headline), ("paired", paired), ("cells", cells), ("consistency", consistency),
+              ("cost", cost), ("sessions", sessions)] + ([("sweep", sweep)] if sweep is not None else [])
+    for name, table in tables:
         path = out / f"{name}.csv"
         table.to_csv(path, index=False, float_format="%.10g")
         files.append(path)
     (out / "provenance.json").write_text(json.dumps(prov, indent=1, default=str) + "\n")
     files.append(out / "provenance.json")
-    baseline_cell = next((c.id for c in summaries.values() if c.strategy == baseline), None)
     report = Report(out, files, figures, headline, paired, cells, consistency, cost, sessions, prov, notes,
-                    baseline_cell)
+                    baseline_cell, sweep, axes, list(paper_cells), baseline)
     (out / "summary.md").write_text(render_markdown(report, manifest, windows, settle_s))
     (out / "index.html").write_text(render_html(report, manifest, windows, settle_s))
     files += [out / "summary.md", out / "index.html"]
     return report
+
+
+def _short(column: str) -> str:
+    """A runs-table column as a figure-file suffix: ``pos_rms_m`` → ``pos_rms``, a swept drift → ``drift``."""
+    if column.startswith("drift_ne_sweep_"):
+        return "drift"
+    return column.rsplit("_", 1)[0]
 
 
 def _mission_figure(config: Mapping[str, Any], source: str, path: Path, registry) -> Path:
@@ -871,6 +1224,79 @@ def explanations(report: Report) -> list[str]:
     return out
 
 
+def _interval_text(mean: float, lo: float, hi: float) -> str:
+    return f"{fmt(mean)} [{fmt(lo)}, {fmt(hi)}]" if np.isfinite(lo) else fmt(mean)
+
+
+def _sweep_intro(axis: SweepAxis, report: Report, settle_s: float) -> str:
+    """What one sweep's figures and tables show, in words."""
+    values = ", ".join(axis.labels)
+    applies = sorted(set(report.sweep[(report.sweep["sweep"] == axis.name) & report.sweep["applies"]]["strategy"]))
+    text = (f"{axis.param} swept over {values} (axis: {axis.title}), applied to {', '.join(applies)}. Each point is "
+            f"the mean over the non-diverged runs of the per-run metric (RMS over t ≥ {settle_s:g} s for position "
+            f"and yaw), with the two-sided {PROBABILITY:.0%} Student-t interval of that mean; the lower panel and "
+            f"the Δ columns are the paired difference with the matching '{report.baseline}' cell (the same "
+            "values of the sweeps it has; same runs, same draws), with its t-interval (*: excludes 0).")
+    if axis.windows:
+        t0 = axis.windows[0][0]
+        text += (f" The drift over the swept outage is, per run, |Δδp_NE| = |δp_NE(t0 + L) − δp_NE(t0)| over the "
+                 f"cell's own swept window [{t0:g}, {t0:g} + L] s (at the output samples nearest its ends); for "
+                 "L = 0 (no such outage) it is 0 by definition.")
+    return text + (" The mean of per-run RMS values is not the pooled RMS of the other tables (√ of the mean of "
+                   "squares), so the two differ slightly.")
+
+
+def _sweep_pivot(report: Report, axis: SweepAxis, column: str) -> tuple[list[str], list[list[str]], list[str]]:
+    """One (sweep, metric) as a table: a row per swept value, per strategy its mean and the paired Δ vs baseline.
+
+    Returns (headers, rows, reference sentences for the strategies the sweep does not apply to).
+    """
+    table = report.sweep[(report.sweep["sweep"] == axis.name) & (report.sweep["column"] == column)]
+    unit = table["unit"].iloc[0]
+    swept = [(k, part) for k, part in table[table["applies"]].groupby(["strategy", "group"], sort=False)]
+    headers = [f"{axis.name}"]
+    for (strategy, group), part in swept:
+        name = strategy + (f" [{group}]" if group else "")
+        headers.append(f"{name} ({unit})")
+        if np.isfinite(part["diff_mean"].to_numpy(dtype=float)).any():
+            headers.append(f"{name} − {part['baseline'].iloc[0].split('__')[0]} ({unit})")
+    rows = []
+    for label in axis.labels:
+        row = [label]
+        for (_key, part) in swept:
+            hit = part[part["label"] == label]
+            r = hit.iloc[0] if len(hit) else None
+            row.append(_interval_text(r["mean"], r["ci_low"], r["ci_high"]) if r is not None else "–")
+            if np.isfinite(part["diff_mean"].to_numpy(dtype=float)).any():
+                row.append("–" if r is None or not np.isfinite(r["diff_mean"]) else
+                           _interval_text(r["diff_mean"], r["diff_ci_low"], r["diff_ci_high"])
+                           + (" *" if r["diff_excludes_0"] else ""))
+        rows.append(row)
+    refs = [f"{r['strategy']}{f' [{r.group}]' if r['group'] else ''} (not swept): "
+            f"{_interval_text(r['mean'], r['ci_low'], r['ci_high'])} {unit}"
+            for _i, r in table[~table["applies"]].iterrows()]
+    return headers, rows, refs
+
+
+def _sweep_blocks(report: Report, settle_s: float) -> list[dict[str, Any]]:
+    """The Sweeps section as data, rendered by both the page and the Markdown: per sweep, its intro, figures and
+    one table per metric."""
+    blocks = []
+    for axis in report.sweep_axes:
+        figures, tables = [], []
+        for column, label, _unit in sweep_metrics(axis):
+            key = f"sweep:{axis.name}:{column}"
+            if key in report.figures:
+                figures.append((f"{label} against {axis.name}", report.figures[key]))
+                tables.append((label, *_sweep_pivot(report, axis, column)))
+        if f"sweep:{axis.name}:time" in report.figures:
+            figures.append((f"Horizontal position RMS against time, per value of {axis.name}",
+                            report.figures[f"sweep:{axis.name}:time"]))
+        blocks.append({"axis": axis, "intro": _sweep_intro(axis, report, settle_s), "figures": figures,
+                       "tables": tables})
+    return blocks
+
+
 def render_html(report: Report, manifest: Mapping[str, Any], windows: Mapping[str, Any], settle_s: float) -> str:
     """The self-contained ``index.html``: figures as base64 PNG, inline CSS, no script and no external resource."""
     title, subtitle = _title(manifest)
@@ -881,7 +1307,8 @@ def render_html(report: Report, manifest: Mapping[str, Any], windows: Mapping[st
              f"Oliveira, Silvestre, Vasconcelos, “Embedded Vehicle Dynamics Aiding for USBL/INS Underwater "
              f"Navigation System”, IEEE TCST 2014. Generated {generated} by navbench "
              f"{_esc(manifest.get('navbench_version'))}.</p>",
-             "<nav><a href=\"#headline\">Paper vs navbench</a><a href=\"#figures\">Figures</a><a href=\"#cells\">"
+             "<nav><a href=\"#headline\">Paper vs navbench</a><a href=\"#figures\">Figures</a>"
+             + ("<a href=\"#sweeps\">Sweeps</a>" if report.sweep_axes else "") + "<a href=\"#cells\">"
              "Cells</a><a href=\"#paired\">Paired comparisons</a><a href=\"#consistency\">Consistency</a><a "
              "href=\"#cost\">Compute cost</a><a href=\"#provenance\">Provenance</a><a href=\"#definitions\">"
              "Definitions</a></nav>"]
@@ -912,6 +1339,20 @@ def render_html(report: Report, manifest: Mapping[str, Any], windows: Mapping[st
             continue
         parts.append(f"<figure id=\"fig-{key}\"><h3>{_esc(fig_title)}</h3><img src=\"{embed_png(report.figures[key])}\""
                      f" alt=\"{_esc(fig_title)}\"><figcaption>{_esc(caption)}</figcaption></figure>")
+
+    if report.sweep_axes:
+        parts.append("<h2 id=\"sweeps\">Sweeps</h2>")
+        for block in _sweep_blocks(report, settle_s):
+            axis = block["axis"]
+            parts.append(f"<h3 id=\"sweep-{_esc(axis.name)}\">{_esc(axis.name)}</h3><p class=\"small\">"
+                         f"{_esc(block['intro'])}</p>")
+            for fig_title, path in block["figures"]:
+                parts.append(f"<figure><img src=\"{embed_png(path)}\" alt=\"{_esc(fig_title)}\"><figcaption>"
+                             f"{_esc(fig_title)}</figcaption></figure>")
+            for label, headers, rows, refs in block["tables"]:
+                parts.append(f"<h4>{_esc(label)}: mean [95 % t-interval]</h4>")
+                parts.append(_html_table(headers, rows, [False] + [True] * (len(headers) - 1)))
+                parts += [f"<p class=\"small muted\">{_esc(r)}</p>" for r in refs]
 
     parts.append("<h2 id=\"cells\">Per-cell metrics</h2><p class=\"small muted\">Pooled over the non-diverged runs "
                  "and t ≥ settle_s (RMS); drifts RMS over runs; gated: residuals rejected by the source's "
@@ -968,6 +1409,17 @@ def render_markdown(report: Report, manifest: Mapping[str, Any], windows: Mappin
         if key in report.figures:
             rel = Path(report.figures[key]).relative_to(report.out_dir).as_posix()
             lines += [f"![{fig_title}]({rel})", f"*{fig_title}.* {caption}", ""]
+    if report.sweep_axes:
+        lines += ["## Sweeps", ""]
+        for block in _sweep_blocks(report, settle_s):
+            lines += [f"### {block['axis'].name}", "", block["intro"], ""]
+            for fig_title, path in block["figures"]:
+                rel = Path(path).relative_to(report.out_dir).as_posix()
+                lines += [f"![{fig_title}]({rel})", ""]
+            for label, headers, rows, refs in block["tables"]:
+                lines += [f"#### {label}: mean [95 % t-interval]", "", _md_table(headers, rows), ""]
+                lines += [f"{r}  " for r in refs] + ([""] if refs else [])
+        lines += ["The same numbers, one row per (sweep, metric, cell): `sweep.csv`.", ""]
     headers, rows = _cells_rows(report.cells)
     lines += ["## Per-cell metrics", "", _md_table(headers, rows), ""]
     lines += ["## Paired comparisons on identical noise draws", "", _md_table(PAIRED_HEADERS,

@@ -1,4 +1,4 @@
-"""The report's figures (matplotlib, Agg, no pyplot): the paper's Figs. 4–9 and the consistency plots.
+"""The report's figures (matplotlib, Agg, no pyplot): the paper's Figs. 4–9, the consistency plots and the sweeps.
 
 Every function draws from :class:`navbench.report.CellSummary` objects (already reduced over runs, so no figure
 touches a run axis), shades the USBL outages and the current window on every time panel, draws one line per cell
@@ -230,4 +230,133 @@ def plot_nis(cells: Sequence[CellSummary], path: str | Path, windows: Mapping[st
     return save_figure(fig, path)
 
 
-__all__ = ["BASELINE_COLOR", "ERROR_FIGURES", "cell_colors", "plot_error_rms", "plot_nees", "plot_nis"]
+# -- sweeps ----------------------------------------------------------------------------------------------------------
+
+_GROUP_STYLES = ("-", "--", "-.", ":")
+
+
+def _sweep_lines(rows) -> list[tuple[tuple[str, str, bool], Any]]:
+    """The sweep-table rows of one (sweep, metric) grouped into lines: ((strategy, group, applies), rows by x)."""
+    out = []
+    for key, part in rows.groupby(["strategy", "group", "applies"], sort=False):
+        out.append((key, part.sort_values("x") if key[2] else part))
+    return out
+
+
+def plot_sweep(rows, axis, path: str | Path, colors: Mapping[str, str], baseline: str | None,
+               probability: float = 0.95) -> Path:
+    """One metric against one swept parameter: the mean over runs with its t-interval band, one line per strategy.
+
+    rows: the :func:`navbench.report.sweep_table` rows of one (sweep, metric) · axis: its
+    :class:`~navbench.report.SweepAxis` · colors: strategy → colour. A strategy the sweep does not apply to is a
+    horizontal line with its band (dashed). The lower panel, where a baseline exists, is the paired difference
+    strategy − baseline on the same draws (run by run, so its band is much narrower than the means' bands) with its
+    t-interval; 0 means no difference.
+    """
+    metric, unit = rows["metric"].iloc[0], rows["unit"].iloc[0]
+    has_diff = bool(np.isfinite(rows["diff_mean"].to_numpy(dtype=float)).any())
+    fig = new_figure(9.0, 7.0 if has_diff else 4.6)
+    axes = list(np.atleast_1d(fig.subplots(2 if has_diff else 1, 1, sharex=True)))
+    lines = _sweep_lines(rows)
+    groups = list(dict.fromkeys(g for (_s, g, _a), _p in lines))
+    x_all = np.asarray(axis.x, dtype=float)
+    for (strategy, group, applies), part in lines:
+        color = colors.get(strategy, "0.4")
+        style = _GROUP_STYLES[groups.index(group) % len(_GROUP_STYLES)]
+        label = strategy + (f" [{group}]" if group else "")
+        for ax, (mid, lo, hi) in zip(axes, (("mean", "ci_low", "ci_high"),
+                                            ("diff_mean", "diff_ci_low", "diff_ci_high"))):
+            m, lo_v, hi_v = (part[c].to_numpy(dtype=float) for c in (mid, lo, hi))
+            if not np.isfinite(m).any():
+                continue
+            if applies:
+                x = part["x"].to_numpy(dtype=float)
+                ax.plot(x, m, color=color, ls=style, marker="o", ms=4, lw=1.4, label=label)
+                ax.fill_between(x, lo_v, hi_v, color=color, alpha=0.18, lw=0)
+            else:  # the sweep does not apply: one value, drawn across the axis
+                ax.axhline(m[0], color=color, ls="--", lw=1.2, label=f"{label} (not swept)")
+                if np.isfinite(lo_v[0]):
+                    ax.axhspan(lo_v[0], hi_v[0], color=color, alpha=0.10, lw=0)
+    n_runs = sorted({int(n) for n in rows["runs"] if n > 0})
+    axes[0].set_ylabel(f"{metric} ({unit})")
+    axes[0].set_title(f"{metric}: mean over {'/'.join(map(str, n_runs))} runs, band: {probability:.0%} t-interval "
+                      "of the mean", fontsize=9)
+    if has_diff:
+        axes[1].axhline(0.0, color="0.3", lw=0.8)
+        axes[1].set_ylabel(f"Δ vs {baseline} ({unit})")
+        axes[1].set_title(f"paired difference strategy − {baseline} (same runs), {probability:.0%} t-interval",
+                          fontsize=9)
+    for ax in axes:
+        for x_mark, text in axis.marks:
+            ax.axvline(x_mark, color="0.55", lw=0.8, ls=":")
+            if ax is axes[0]:
+                ax.text(x_mark, 0.98, f" {text}", transform=ax.get_xaxis_transform(), fontsize=7, color="0.35",
+                        va="top", rotation=90)
+        ax.grid(True, lw=0.4, alpha=0.5)
+    if len(x_all) <= 16:
+        axes[-1].set_xticks(x_all, list(axis.labels) if not axis.numeric else [f"{v:g}" for v in x_all])
+        gaps = np.diff(np.sort(x_all))
+        if gaps.size and gaps.min() < 0.06 * (np.ptp(x_all) or 1.0):  # crowded ticks (0.03, 0.05) would overlap
+            axes[-1].tick_params(axis="x", labelrotation=60, labelsize=8)
+    axes[-1].set_xlabel(axis.title)
+    fig.suptitle(f"{metric} against the swept {axis.name}", fontsize=11)
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncol=min(len(labels), 5), fontsize=8, frameon=False)
+    return save_figure(fig, path)
+
+
+def plot_sweep_time(cells: Sequence[CellSummary], entries: Mapping[str, Mapping[str, Any]], axis,
+                    path: str | Path, windows: Mapping[str, Any], baseline: str | None) -> Path:
+    """Horizontal position RMS over runs against time, one panel per strategy the sweep applies to, one line per
+    swept value (colour from the value's position on the sweep axis). The baseline, where the sweep does not apply
+    to it, is drawn in every panel as a thin black reference. Under an outage sweep the outages every value shares
+    are shaded and each value's swept outage is marked by dashed lines at its ends, in the value's colour.
+
+    cells: every cell's :class:`~navbench.report.CellSummary` · entries: the manifest's cells (their ``params``).
+    """
+    from matplotlib import colormaps
+
+    swept = [c for c in cells if axis.name in entries[c.id].get("params", {})]
+    strategies = list(dict.fromkeys(c.strategy for c in swept))
+    references = [c for c in cells if c.strategy == baseline and axis.name not in entries[c.id].get("params", {})]
+    fig = new_figure(11.0, 1.4 + 2.6 * len(strategies))
+    axes = list(np.atleast_1d(fig.subplots(len(strategies), 1, sharex=True, sharey=True, squeeze=False).ravel()))
+    x = np.asarray(axis.x, dtype=float)
+    span = float(np.ptp(x)) or 1.0
+    cmap = colormaps["viridis"]
+    shade = dict(windows)
+    if axis.windows:  # shade only what every value shares; the swept outage differs per line
+        shared = [w for w in windows.get("outages_s", []) if all(
+            any(np.allclose(w, v) for v in value) for value in axis.values)]
+        shade = {**windows, "outages_s": shared}
+    for ax, strategy in zip(axes, strategies):
+        for ref in references:
+            h = np.sqrt(np.sum(ref.rms["pos_err"][:, :2] ** 2, axis=1))
+            ax.plot(ref.time_s, _positive(h), color=BASELINE_COLOR, lw=0.9, label=f"{ref.label} (not swept)")
+        for cell in (c for c in swept if c.strategy == strategy):
+            j = axis.index(entries[cell.id]["params"][axis.name])
+            color = cmap(0.9 * (x[j] - x.min()) / span)
+            h = np.sqrt(np.sum(cell.rms["pos_err"][:, :2] ** 2, axis=1))
+            ax.plot(cell.time_s, _positive(h), color=color, lw=1.1, label=f"{axis.name} = {axis.labels[j]}")
+            if axis.windows and axis.windows[j][1] > axis.windows[j][0]:
+                for t in axis.windows[j]:
+                    ax.axvline(t, color=color, lw=0.8, ls="--")
+        ax.set_yscale("log")
+        _plain_log_ticks(ax)
+        ax.set_ylabel("horizontal RMS (m)")
+        ax.set_title(strategy, fontsize=9)
+    _shade(axes, shade)
+    axes[-1].set_xlabel("time (s)")
+    axes[-1].set_xlim(cells[0].time_s[0], cells[0].time_s[-1])
+    fig.suptitle(f"Horizontal position error |δp_NE|, RMS over runs, for each value of the swept {axis.name}"
+                 + (" (dashed: each value's swept outage)" if axis.windows else ""), fontsize=11)
+    # One legend below the panels: every panel has the same values (and the reference), in the same colours.
+    lines, labels = axes[0].get_legend_handles_labels()
+    handles = window_handles(shade.get("outages_s", []), shade.get("current"))
+    fig.legend(lines + handles, labels + [h.get_label() for h in handles], loc="outside lower center",
+               ncol=min(len(labels) + len(handles), 6), fontsize=8, frameon=False)
+    return save_figure(fig, path)
+
+
+__all__ = ["BASELINE_COLOR", "ERROR_FIGURES", "cell_colors", "plot_error_rms", "plot_nees", "plot_nis", "plot_sweep",
+           "plot_sweep_time"]

@@ -278,3 +278,192 @@ def test_the_chromium_probe_sees_a_broken_figure(report_dir, tmp_path):
     probe, _console = render(page, tmp_path)
     assert probe["total"] == 9 and probe["loaded"] == 8
     assert probe["errors"] == ["IMG"]
+
+
+# -- sweeps ----------------------------------------------------------------------------------------------------------
+
+# A 10 s mission with two sweeps: the second outage's length L = 0 (left out), 1, 2 s (the base scenario has L = 2)
+# and the VD model's relative 1σ (0.03 is the paper's level 1; 0.2 is no paper level). unaided has no VD source, so
+# the σ sweep does not apply to it: 3 unaided cells + 3 × 2 vd-l1 cells.
+SWEEP_TINY = textwrap.dedent("""
+    [scenario]
+    name = "tiny-sweep"
+    duration_s = 10.0
+    imu_rate_hz = 100.0
+    filter_rate_hz = 50.0
+    [truth]
+    plant = "infante"
+    [truth.current]
+    speed_mps = 0.1
+    from_deg = 110.0
+    start_s = 5.0
+    end_s = 9.5
+    [sensors.imu]
+    [sensors.magnetometer]
+    [sensors.usbl]
+    transponder_e_m = [0.0, 200.0, 0.0]
+    outages_s = [[2.0, 4.0], [6.0, 8.0]]
+    [sensors.actuators]
+    [matrix]
+    strategies = ["unaided", "vd-l1"]
+    runs = 4
+    seed = 3
+    settle_s = 1.0
+    [[matrix.sweep]]
+    param = "sensors.usbl.outages_s"
+    name = "outage2"
+    values = [[[2.0, 4.0]], [[2.0, 4.0], [6.0, 7.0]], [[2.0, 4.0], [6.0, 8.0]]]
+    labels = ["0", "1", "2"]
+    [[matrix.sweep]]
+    param = "aiding.vehicle_dynamics.level"
+    name = "sigma"
+    values = [0.03, 0.2]
+    """)
+SWEEP_SETTLE_S = 1.0
+SWEPT_WINDOW_S = {"0": (6.0, 6.0), "1": (6.0, 7.0), "2": (6.0, 8.0)}  # L = 0: the zero-length window
+
+
+@pytest.fixture(scope="module")
+def sweep_store(tmp_path_factory):
+    import tomllib
+
+    base = tmp_path_factory.mktemp("sweep")
+    env = pytest.MonkeyPatch()
+    env.setenv("NAVBENCH_CACHE_DIR", str(base / "cache"))
+    registry = load_registry()
+    plan = resolve_matrix(tomllib.loads(SWEEP_TINY), registry, str(base / "sweep.toml"))
+    assert len(plan.cells) == 9
+    out = base / "results"
+    with SerialExecutor(registry) as executor:
+        store = ResultStore.open(out, plan, registry, session={"argv": ["matrix", "sweep.toml"], "executor": "serial"})
+        assert not run_matrix(plan, store, executor, registry).failed
+    yield out
+    env.undo()
+
+
+@pytest.fixture(scope="module")
+def sweep_report(sweep_store):
+    from navbench.report import build_report
+
+    return build_report(sweep_store, sweep_store.parent / "report", mission=False)
+
+
+def _horizontal_change(ds, window) -> np.ndarray:
+    """Per-run |Δδp_NE| over a window, straight from the cell dataset (nearest output samples to its ends)."""
+    ends = ds["pos_err"].sel(time=list(window), method="nearest").values.astype(float)  # (N, 2, 3)
+    return np.linalg.norm(ends[:, 1, :2] - ends[:, 0, :2], axis=1)
+
+
+def test_drifts_use_each_cells_own_outage_windows(sweep_store, sweep_report):
+    """Under an outage sweep each cell's drift is over its own windows, not the base scenario's (the old defect)."""
+    cells = pd.read_csv(sweep_report.out_dir / "cells.csv").set_index("cell")
+    runs = pd.read_parquet(sweep_store / "runs.parquet").set_index(["cell", "run"])
+    for strategy in ("unaided", "vd-l1__outage2=1__sigma=0.03"):
+        cell = strategy if "__" in strategy else "unaided__outage2=1"
+        ds = open_cell(sweep_store, cell)
+        own = _horizontal_change(ds, (6.0, 7.0))
+        base = _horizontal_change(ds, (6.0, 8.0))
+        # The test can fail: over the base window the drift is measurably different (> 5 %).
+        assert abs(np.sqrt(np.mean(base**2)) / np.sqrt(np.mean(own**2)) - 1) > 0.05
+        # CSV: 10 significant digits; float32 data summed in float64 in both.
+        assert cells.loc[cell, "drift_ne_outage2_m"] == pytest.approx(np.sqrt(np.mean(own**2)), rel=1e-8)
+        # runs.parquet (written by the matrix workers): growth of the horizontal norm over the cell's [6, 7] s.
+        norm = np.linalg.norm(ds["pos_err"].sel(time=[6.0, 7.0], method="nearest").values[:, :, :2].astype(float),
+                              axis=2)
+        np.testing.assert_allclose(runs.loc[cell, "drift_outage2_m"].to_numpy(), norm[:, 1] - norm[:, 0],
+                                   rtol=1e-10)
+    # No second outage at L = 0: no drift column value, rather than the base window's.
+    assert np.isnan(cells.loc["unaided__outage2=0", "drift_ne_outage2_m"])
+    assert runs.loc["unaided__outage2=0", "drift_outage2_m"].isna().all()
+
+
+def test_sweep_table_means_and_intervals_match_scipy(sweep_store, sweep_report):
+    table = pd.read_csv(sweep_report.out_dir / "sweep.csv", dtype={"label": str, "group": str})
+    assert set(table["sweep"]) == {"outage2", "sigma"}
+    for row in table.itertuples():
+        ds = open_cell(sweep_store, row.cell)
+        assert not ds["diverged"].values.any()  # else the expected values below would have to leave runs out
+        if row.column == "pos_rms_m":
+            err = ds["pos_err"].sel(time=slice(SWEEP_SETTLE_S, None)).values.astype(float)
+            per_run = np.sqrt(np.mean(np.sum(err**2, axis=2), axis=1))
+        elif row.column == "yaw_rms_deg":
+            yaw = ds["euler_err"].sel(axis_rpy="yaw", time=slice(SWEEP_SETTLE_S, None)).values.astype(float)
+            per_run = np.degrees(np.sqrt(np.mean(yaw**2, axis=1)))
+        else:
+            assert row.column == "drift_ne_sweep_outage2_m" and row.sweep == "outage2"
+            per_run = _horizontal_change(ds, SWEPT_WINDOW_S[row.label])
+        n = per_run.size
+        sem = stats.sem(per_run)
+        lo, hi = stats.t.interval(0.95, n - 1, loc=per_run.mean(), scale=sem) if sem > 0 else (per_run.mean(),) * 2
+        # CSV: 10 significant digits; the same float32 samples summed in float64 in both.
+        assert row.runs == n == 4
+        assert row.mean == pytest.approx(per_run.mean(), rel=1e-8, abs=1e-12)
+        assert (row.ci_low, row.ci_high) == pytest.approx((lo, hi), rel=1e-8, abs=1e-12)
+        assert row.half_width == pytest.approx((hi - lo) / 2, rel=1e-8, abs=1e-12)
+    drift = table[table["column"] == "drift_ne_sweep_outage2_m"]
+    assert (drift[drift["label"] == "0"]["mean"] == 0).all()  # L = 0: no outage, no drift
+    assert sorted(drift["x"].unique()) == [0.0, 1.0, 2.0]  # the outage length (s) is the numeric axis
+    sigma = table[table["sweep"] == "sigma"]
+    assert sorted(sigma[sigma["applies"]]["x"].unique()) == [0.03, 0.2]
+    # unaided has no VD source: one reference row per outage value, not on the σ axis.
+    ref = sigma[sigma["strategy"] == "unaided"]
+    assert not ref["applies"].any() and ref["x"].isna().all() and len(ref) == 3 * 2
+
+
+def test_sweep_paired_difference_is_against_the_same_swept_value(sweep_store, sweep_report):
+    table = sweep_report.sweep
+    row = table[(table["cell"] == "vd-l1__outage2=1__sigma=0.2") & (table["column"] == "pos_rms_m")
+                & (table["sweep"] == "outage2")].iloc[0]
+    assert row["baseline"] == "unaided__outage2=1"
+    runs = pd.read_parquet(sweep_store / "runs.parquet")
+    a = runs[runs["cell"] == row["cell"]].sort_values("run")["pos_rms_m"].to_numpy()
+    b = runs[runs["cell"] == "unaided__outage2=1"].sort_values("run")["pos_rms_m"].to_numpy()
+    ci = stats.ttest_rel(a, b).confidence_interval(0.95)
+    assert row["diff_mean"] == pytest.approx(np.mean(a - b), rel=1e-12)
+    assert (row["diff_ci_low"], row["diff_ci_high"]) == pytest.approx((ci.low, ci.high), rel=1e-10)
+
+
+def test_sweep_section_figures_and_paper_cells(sweep_report):
+    out = sweep_report.out_dir
+    for name in ("sweep_outage2_pos_rms", "sweep_outage2_drift", "sweep_outage2_yaw_rms", "sweep_outage2_time",
+                 "sweep_sigma_pos_rms", "sweep_sigma_yaw_rms", "sweep_sigma_time"):
+        assert (out / "figures" / f"{name}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+    assert not (out / "figures" / "sweep_sigma_drift.png").exists()  # the σ sweep has no swept outage
+    html = (out / "index.html").read_text("utf-8")
+    assert '<h2 id="sweeps">Sweeps</h2>' in html and 'href="#sweeps"' in html
+    # Every figure embedded: 8 time figures/NEES/NIS (no mission) + 7 sweep figures.
+    assert len(re.findall(r'src="data:image/png;base64,', html)) == len(sweep_report.figures) == 15
+    summary = (out / "summary.md").read_text("utf-8")
+    assert "## Sweeps" in summary and "#### horizontal drift over the swept outage" in summary
+    assert "unaided [outage2=1] (not swept)" in summary
+    # The paper's numbers only for the cells at its configuration: the base outages and a paper level (0.03 = 1).
+    assert sweep_report.paper_cells == ["unaided__outage2=2", "vd-l1__outage2=2__sigma=0.03"]
+    headline = pd.read_csv(out / "headline.csv")
+    assert set(headline["cell"]) == set(sweep_report.paper_cells)
+    assert row(headline, "position RMS ratio unaided/VD", "vd-l1__outage2=2__sigma=0.03")["paper"] == 2.5
+    assert sweep_report.baseline_cell == "unaided__outage2=2"
+
+
+def test_swept_outage_windows_and_paper_levels():
+    from navbench.report import in_paper_configuration, paper_level, sweep_axes, swept_outage_windows
+
+    assert swept_outage_windows([[[90, 110]], [[90, 110], [160, 170]]]) == ((160.0, 160.0), (160.0, 170.0))
+    assert swept_outage_windows([[[90, 110]], [[100, 120]]]) is None  # two windows differ, neither fixed start
+    assert swept_outage_windows([[[1, 2]], [[1, 2]]]) is None  # nothing swept
+    assert [paper_level(v) for v in (1, 0.03, 0.1, 0.3, 0.0, 0.2, None)] == [1, 1, 2, 3, 0, None, None]
+    config = {"scenario": {"sensors": {"usbl": {"outages_s": [[1.0, 2.0]]}}},
+              "sweeps": [{"param": "aiding.vehicle_dynamics.level", "name": "s", "values": [1, 0.05, 0.3],
+                          "labels": ["1", "0.05", "0.3"]}],
+              "strategies": {"vd": {"aiding": [{"id": "vehicle_dynamics", "level": 1}]}}}
+    (axis,) = sweep_axes(config)
+    assert axis.numeric and axis.x == (0.03, 0.05, 0.3)  # an int level sits at its relative σ
+    assert [in_paper_configuration(config, {"strategy": "vd", "params": {"s": v}}) for v in axis.values] == [
+        True, False, True]
+    assert in_paper_configuration(config, {"strategy": "unaided", "params": {}})
+
+
+def test_sweep_report_renders_in_chromium(sweep_report, tmp_path):
+    probe, console = render(sweep_report.out_dir / "index.html", tmp_path)
+    assert probe["total"] == len(sweep_report.figures) == 15
+    assert probe["loaded"] == probe["total"], probe
+    assert probe["errors"] == [] and console == []
