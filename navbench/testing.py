@@ -543,7 +543,9 @@ def check_jacobian(factory, kit: KitContext | None = None, params=None, *, times
     Per run, residual row and block, with ``J`` the difference quotient at the block's step and ``J₂`` at twice it:
     ``‖J − H‖ ≤ rtol·max(‖J‖, ‖H‖) + ‖J − J₂‖ + floor``. ``‖J − J₂‖`` ≈ 3× the truncation error of ``J`` (central
     differences: error ∝ step²), so a curved residual is not blamed on H; ``floor`` is :data:`JACOBIAN_FLOOR` times
-    the run's largest response (rounding). A block missing from ``H`` counts as zero.
+    the run's largest response (rounding). A block missing from ``H`` counts as zero, except the blocks a source lists
+    in its optional ``neglected_blocks`` attribute (a dependence its model omits on purpose): those are not compared
+    and must be absent from ``H``.
     """
     kit = _kit(kit, scenario, n_runs, seed)
     for pr in _probes(factory, kit, params, times_s):
@@ -555,7 +557,13 @@ def check_jacobian(factory, kit: KitContext | None = None, params=None, *, times
             quotients[block] = (step, pr.jacobian(block, step), pr.jacobian(block, 2.0 * step))
         largest = np.max([np.nan_to_num(np.linalg.norm(J, axis=2) * step)
                           for step, J, _ in quotients.values()], axis=(0, 2))  # (N,) response units
+        neglected = tuple(getattr(pr.before, "neglected_blocks", ()))
         for block, (step, J, J2) in quotients.items():
+            if block in neglected:  # omitted from H on purpose (e.g. a loosely-coupled fix's attitude): must be absent
+                if block in pr.result.H:
+                    raise _fail("check_jacobian", pr.before, f"declares block {block!r} in neglected_blocks but "
+                                "its H has that block")
+                continue
             H = np.asarray(pr.result.H.get(block, np.zeros((n, m, J.shape[2]))))
             err = np.linalg.norm(J - H, axis=2)
             allowed = (rtol * np.maximum(np.linalg.norm(J, axis=2), np.linalg.norm(H, axis=2))

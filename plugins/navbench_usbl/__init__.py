@@ -1,14 +1,24 @@
-"""navbench plugin ``usbl``: the inverted ultrashort-baseline array (paper §III-A, §V-A, eq. 8)."""
+"""navbench plugin ``usbl``: the inverted ultrashort-baseline array (paper §III-A, §V-A, eq. 8), its tightly- and
+loosely-coupled aiding sources, and the loosely-coupled strategies."""
+
+import tomllib
+from importlib.resources import files
 
 from navbench import hookimpl
 from navbench_usbl.aiding import UsblTightAiding
+from navbench_usbl.loose import UsblLooseAiding
 from navbench_usbl.sensor import UsblSensor
 
-__all__ = ["UsblSensor", "UsblTightAiding"]
+__all__ = ["UsblLooseAiding", "UsblSensor", "UsblTightAiding"]
 
 
 @hookimpl
 def navbench_register(registry):
-    """Register the ``usbl`` sensor and the ``usbl_tight`` aiding source."""
+    """Register the ``usbl`` sensor, the ``usbl_tight`` and ``usbl_loose`` aiding sources, and the strategies of
+    ``strategies.toml`` (``unaided-lc``, ``vd-l1-lc``)."""
     registry.add("sensor", "usbl", UsblSensor)
     registry.add("aiding", "usbl_tight", UsblTightAiding)
+    registry.add("aiding", "usbl_loose", UsblLooseAiding)
+    strategies = tomllib.loads(files(__name__).joinpath("strategies.toml").read_text(encoding="utf-8"))
+    for strategy_id, data in strategies.items():
+        registry.add("strategy", strategy_id, data, description=data["description"])

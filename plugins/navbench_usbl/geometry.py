@@ -98,8 +98,56 @@ def wrap_angle(angle_rad: np.ndarray) -> np.ndarray:
     return (np.asarray(angle_rad) + np.pi) % (2.0 * np.pi) - np.pi
 
 
+def bearing_direction(bearing_rad: np.ndarray) -> np.ndarray:
+    """Unit direction ``[cos el cos az, cos el sin az, −sin el]`` (..., 3) from ``[elevation, azimuth]`` (..., 2) rad.
+
+    The inverse of :func:`bearing` up to the range; periodic in the azimuth, so a wrapped azimuth gives the same
+    vector.
+    """
+    el, az = bearing_rad[..., 0], bearing_rad[..., 1]
+    cos_el = np.cos(el)
+    return np.stack([cos_el * np.cos(az), cos_el * np.sin(az), -np.sin(el)], axis=-1)
+
+
+def spherical_jacobian(range_m: np.ndarray, bearing_rad: np.ndarray) -> np.ndarray:
+    """``∂(r u)/∂(r, el, az)`` (..., 3, 3) of the vector ``r u(el, az)`` (:func:`bearing_direction`); columns r, el, az.
+
+    At ``el = ±π/2`` the azimuth column is zero (the azimuth is then undefined and carries no position).
+    """
+    el, az = bearing_rad[..., 0], bearing_rad[..., 1]
+    r = np.asarray(range_m, dtype=float)
+    sin_el, cos_el, sin_az, cos_az = np.sin(el), np.cos(el), np.sin(az), np.cos(az)
+    d_range = np.stack([cos_el * cos_az, cos_el * sin_az, -sin_el], axis=-1)
+    d_el = r[..., None] * np.stack([-sin_el * cos_az, -sin_el * sin_az, -cos_el], axis=-1)
+    d_az = r[..., None] * np.stack([-cos_el * sin_az, cos_el * cos_az, np.zeros_like(el)], axis=-1)
+    return np.stack([d_range, d_el, d_az], axis=-1)
+
+
+def array_spread_m2(receivers_b: np.ndarray, origin_b: np.ndarray) -> float:
+    """``mean_i |b_i − o_b|²`` (m²): the receivers' mean squared distance from the array point ``o_b``."""
+    offsets = np.asarray(receivers_b, dtype=float) - np.asarray(origin_b, dtype=float)
+    return float(np.mean(np.sum(offsets**2, axis=-1)))
+
+
+def centroid_range(ranges_m: np.ndarray, receivers_b: np.ndarray) -> np.ndarray:
+    """Range (..., ) m from the receivers' centroid ``c`` to the transponder, from the receiver ranges (..., M).
+
+    With ``δ_i = b_i − c`` (``Σ δ_i = 0``) and ``d`` the centroid-to-transponder vector in ``b``,
+    ``r_i² = |d − δ_i|² = |d|² − 2 dᵀδ_i + |δ_i|²``, so ``|d| = √(mean r_i² − mean |δ_i|²)`` exactly, whatever the
+    direction (the plain mean of the ranges is off by ``mean(|δ_i|² − (uᵀδ_i)²)/(2r)``, ~1e-4 m at 200 m). NaN where
+    the radicand is not positive (a transponder inside the array, or NaN ranges).
+    """
+    receivers_b = np.asarray(receivers_b, dtype=float)
+    spread = array_spread_m2(receivers_b, receivers_b.mean(axis=0))
+    radicand = np.mean(np.square(ranges_m), axis=-1) - spread
+    return np.sqrt(np.where(radicand > 0.0, radicand, np.nan))
+
+
 __all__ = [
+    "array_spread_m2",
     "bearing",
+    "bearing_direction",
+    "centroid_range",
     "difference_matrix",
     "lever_arms_e",
     "range_differences",
@@ -107,6 +155,7 @@ __all__ = [
     "ranges",
     "receiver_pairs",
     "relative_positions_e",
+    "spherical_jacobian",
     "transponder_direction_b",
     "wrap_angle",
 ]
