@@ -55,6 +55,10 @@ DEFAULT_BASELINE = "unaided"
 PROBABILITY = 0.95
 #: Aiding-source id of the embedded vehicle dynamics (its ``level`` parameter picks the paper's numbers).
 VD_SOURCE = "vehicle_dynamics"
+#: Aiding-source ids of the paper's filters: ``unaided`` is the first two, the VD filters add :data:`VD_SOURCE`.
+PAPER_SOURCES = ("usbl_tight", "magnetometer")
+#: VD parameters that make a strategy something other than the paper's filter (its §VI future work).
+BEYOND_PAPER_VD_PARAMS = ("estimate_current",)
 #: The strategy-sweep parameter of the VD perturbation level (an int level 0–3 or a float relative 1σ).
 VD_LEVEL_PARAM = f"aiding.{VD_SOURCE}.level"
 #: Relative 1σ of the VD model's hydrodynamic coefficients at the paper's levels (§V-B: 3 %, 10 %, 30 %; level 0 is
@@ -134,6 +138,7 @@ class CellSummary:
     gated: dict[str, int]
     per_run: Any  # pandas.DataFrame
     consistency: dict[str, dict[str, float]] = field(default_factory=dict)
+    paper_filter: bool = True  #: one of the paper's filters (:func:`is_paper_filter`): only these get paper numbers
 
     @property
     def n_used(self) -> int:
@@ -159,6 +164,21 @@ def strategy_level(strategy_config: Mapping[str, Any]) -> int | float | None:
                 return None
             return int(level) if isinstance(level, numbers.Integral) else float(level)
     return None
+
+
+def is_paper_filter(strategy_config: Mapping[str, Any]) -> bool:
+    """Whether a strategy is one of the paper's filters: exactly the sources of :data:`PAPER_SOURCES` (the unaided
+    filter), or those plus :data:`VD_SOURCE` without a beyond-the-paper option, on the ``strapdown`` propagator.
+    Tuning parameters do not matter; a different or an extra source (a loosely-coupled USBL, a depth gauge) does.
+    Only such cells are given the paper's numbers."""
+    aiding = strategy_config.get("aiding", [])
+    ids = [entry.get("id") for entry in aiding]
+    if sorted(ids) not in (sorted(PAPER_SOURCES), sorted((*PAPER_SOURCES, VD_SOURCE))):
+        return False
+    if strategy_config.get("propagator", {}).get("id", "strapdown") != "strapdown":
+        return False
+    return not any(entry.get(key) for entry in aiding if entry.get("id") == VD_SOURCE
+                   for key in BEYOND_PAPER_VD_PARAMS)
 
 
 def paper_level(level: int | float | None) -> int | None:
@@ -251,7 +271,7 @@ def summarize_cell(ds, settle_s: float, outages_s: Sequence[Sequence[float]],
         id=str(ds.attrs.get("cell", "")), strategy=str(ds.attrs.get("strategy", "")), level=strategy_level(config),
         is_vd="vd_vel_err" in ds, n_runs=int(diverged.size), n_diverged=int(diverged.sum()), time_s=time_s,
         rms=rms, nees=nees, nees_dof=nees_dof, nees_band=(float(nees_band[0]), float(nees_band[1])), nis=nis,
-        nis_dof=nis_dof, gated=gated, per_run=per_run, consistency=consistency,
+        nis_dof=nis_dof, gated=gated, per_run=per_run, consistency=consistency, paper_filter=is_paper_filter(config),
     )
 
 
@@ -593,8 +613,8 @@ def headline_table(runs, summaries: Mapping[str, CellSummary], cells: Mapping[st
         claim = PAPER_CLAIMS.get(claim_key or metric)
         key = None if cell.strategy == baseline else cell.paper_level
         paper = float(claim.values.get(key, np.nan)) if claim else np.nan
-        if claim and cell.strategy != baseline and (not cell.is_vd or key is None):
-            paper = np.nan  # a non-VD strategy, or a VD level the paper has no number for (not the baseline's)
+        if claim and (not cell.paper_filter or (cell.strategy != baseline and (not cell.is_vd or key is None))):
+            paper = np.nan  # not a paper filter, a non-VD strategy, or a VD level the paper has no number for
         rows.append({
             "metric": metric, "strategy": cell.strategy, "navbench": float(value), "paper": paper, "unit": unit,
             "ci_low": float(ci[0]), "ci_high": float(ci[1]), "vs_paper": relative_difference(value, paper),
@@ -1189,6 +1209,12 @@ def _headline_value(report: Report, metric: str, cell: str) -> float:
     return float(rows["navbench"].iloc[0]) if len(rows) else float("nan")
 
 
+def _span(values: Sequence[float]) -> str:
+    """``"a–b"`` of the smallest and largest value (3 significant digits), one value if they print the same."""
+    low, high = f"{min(values):.3g}", f"{max(values):.3g}"
+    return low if low == high else f"{low}–{high}"
+
+
 def explanations(report: Report) -> list[str]:
     """Plain sentences on why the flagged numbers differ, with this report's own figures.
 
@@ -1204,11 +1230,13 @@ def explanations(report: Report) -> list[str]:
             "y over the second outage, where the paper reports 17.62 m. Its noise model is matched to the "
             "simulated sensors and it is not detuned to reproduce a ratio, so every unaided/VD ratio is smaller "
             "than the paper's.")
-    vd_cells = [c for c in report.headline["cell"].unique() if c != baseline]
+    # The paper's VD filters only (cells the headline gives paper numbers): not a loosely-coupled or other variant.
+    with_paper = report.headline[np.isfinite(report.headline["paper"].astype(float))] if len(report.headline) else None
+    vd_cells = [c for c in (with_paper["cell"].unique() if with_paper is not None else []) if c != baseline]
     yaw = [v for v in (_headline_value(report, "yaw RMS", c) for c in vd_cells) if np.isfinite(v)]
     if yaw:
         out.append(
-            f"The VD filters' yaw RMS is {min(yaw):.3g}–{max(yaw):.3g} deg, against the paper's ≈ 0.04 deg. "
+            f"The VD filters' yaw RMS is {_span(yaw)} deg, against the paper's ≈ 0.04 deg. "
             "The embedded model knows no current, so its model-error noise is inflated to stay robust while the "
             "current acts. That inflation weakens the VD information everywhere, and it also hides most of the "
             "difference between perturbation levels.")
@@ -1216,7 +1244,7 @@ def explanations(report: Report) -> list[str]:
     if vd_drift:
         out.append(
             f"Where the physics is the same, navbench agrees. With the current acting over the second outage, "
-            f"every VD filter drifts ≈ current × 20 s: {min(vd_drift):.3g}–{max(vd_drift):.3g} m, against the "
+            f"every VD filter drifts ≈ current × 20 s: {_span(vd_drift)} m, against the "
             "paper's ≈ 2 m.")
     out.append("The vehicle is a surrogate of INFANTE (NPS AUV II hydrodynamics on INFANTE's rigid body), and the "
                "mission is a reconstruction of Fig. 3. The one-transponder geometry, which decides how observable "

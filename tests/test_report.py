@@ -467,3 +467,17 @@ def test_sweep_report_renders_in_chromium(sweep_report, tmp_path):
     assert probe["total"] == len(sweep_report.figures) == 15
     assert probe["loaded"] == probe["total"], probe
     assert probe["errors"] == [] and console == []
+
+
+@pytest.mark.parametrize(("aiding", "expected"), [
+    ([{"id": "usbl_tight"}, {"id": "magnetometer"}], True),
+    ([{"id": "magnetometer"}, {"id": "usbl_tight"}, {"id": "vehicle_dynamics", "level": 2, "omega_model_psd": 1.0}],
+     True),
+    ([{"id": "usbl_loose"}, {"id": "magnetometer"}], False),  # a loosely-coupled variant is not the paper's filter
+    ([{"id": "usbl_tight"}, {"id": "magnetometer"}, {"id": "depth"}], False),  # nor one with an extra source
+    ([{"id": "usbl_tight"}, {"id": "magnetometer"}, {"id": "vehicle_dynamics", "estimate_current": True}], False),
+])
+def test_only_the_papers_filters_get_paper_numbers(aiding, expected):
+    from navbench.report import is_paper_filter
+
+    assert is_paper_filter({"propagator": {"id": "strapdown"}, "aiding": aiding}) is expected
