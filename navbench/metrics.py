@@ -6,6 +6,10 @@ Definitions (documented in docs/results.md, used by ``runs.parquet`` and the rep
 * ``drift_outage<i>_m``: growth of the horizontal position error over the i-th USBL outage
   ``|δp_NE(t_end)| − |δp_NE(t_start)|``, at the output samples nearest the window ends.
 * ``roll/pitch/yaw_rms_deg``: per run, sqrt of the time mean of the squared Euler-angle error over ``t >= settle_s``.
+* ``nees_mean``: per run, the time mean of its NEES over ``t >= settle_s``; ``lost``: a run not flagged diverged
+  whose ``nees_mean`` exceeds :data:`LOST_NEES_FACTOR` times the number of states — errors of ~10σ on average while
+  P stays finite (a filter that has lost track without going numerically bad, which the divergence screen cannot
+  see). A consistent run's ``nees_mean`` is about the number of states.
 * :func:`rms_over_runs`: the paper's figures — at each time, sqrt of the mean over runs of the squared error.
 * :func:`nees_bounds`: two-sided chi-square bounds of the N-run average NEES of an n-dimensional error
   (Bar-Shalom, Li, Kirubarajan 2001, §5.4).
@@ -13,11 +17,17 @@ Definitions (documented in docs/results.md, used by ``runs.parquet`` and the rep
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 from scipy.stats import chi2
 from scipy.stats import t as student_t
 
 RAD_TO_DEG = 180.0 / np.pi
+#: A run is ``lost`` when its time-mean NEES after settling exceeds this many times the number of states. The margin
+#: is wide on purpose: the per-run time mean of a consistent filter's NEES stays within a few times the state count
+#: even for strongly time-correlated errors, so only a filter that is confidently wrong crosses it.
+LOST_NEES_FACTOR = 100.0
 
 
 def time_mask(time_s: np.ndarray, start_s: float, end_s: float = np.inf) -> np.ndarray:
@@ -97,6 +107,12 @@ def run_summary(ds, outages_s: list[list[float]], settle_s: float = 30.0):
         )
     for k, name in enumerate(("roll", "pitch", "yaw")):
         table[f"{name}_rms_deg"] = run_rms(euler[:, :, k], time_s, settle_s) * RAD_TO_DEG
+    nees = ds["nees"].values[:, time_mask(time_s, settle_s)].astype(float)
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rows: diverged at once, or no sample after settle
+        table["nees_mean"] = np.nanmean(nees, axis=1) if nees.shape[1] else np.full(nees.shape[0], np.nan)
+    dof = float(ds.attrs["nees_dof"])
+    table["lost"] = ~table["diverged"] & (table["nees_mean"] > LOST_NEES_FACTOR * dof)
     return pd.DataFrame(table)
 
 

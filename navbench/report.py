@@ -708,7 +708,10 @@ def cells_table(runs, summaries: Mapping[str, CellSummary]):
     for cell in summaries.values():
         rows_c = runs[(runs["cell"] == cell.id) & ~runs["diverged"].astype(bool)]
         row = {"cell": cell.id, "strategy": cell.strategy, "level": "" if cell.level is None else f"{cell.level:g}",
-               "runs": cell.n_runs, "diverged": cell.n_diverged}
+               "runs": cell.n_runs, "diverged": cell.n_diverged,
+               # lost: finite but confidently wrong (metrics.LOST_NEES_FACTOR); kept in every statistic, flagged here
+               "lost": int(runs.loc[runs["cell"] == cell.id, "lost"].fillna(False).astype(bool).sum())
+               if "lost" in runs else 0}
         for column in ("pos_rms_m", "vel_rms_mps", "roll_rms_deg", "pitch_rms_deg", "yaw_rms_deg",
                        *(c for c in runs.columns if c.startswith(("drift_ne_", "drift_e_")))):
             values = rows_c[column].to_numpy(dtype=float) if column in rows_c else np.empty(0)
@@ -905,6 +908,12 @@ def build_report(results_dir: str | Path, out_dir: str | Path | None = None, *, 
     headline = headline_table(runs, paper_cells, manifest["cells"], baseline)
     paired = paired_table(runs, summaries, manifest["cells"], baseline)
     cells = cells_table(runs, summaries)
+    lost = {row["cell"]: int(row["lost"]) for _, row in cells.iterrows() if row.get("lost", 0)}
+    if lost:
+        notes.append("Runs that lost track (not diverged: P stayed finite, but the time-mean NEES after settling is "
+                     f"over {metrics.LOST_NEES_FACTOR:g}× the number of states): "
+                     + ", ".join(f"{cell} {count} of {summaries[cell].n_runs}" for cell, count in lost.items())
+                     + ". They stay in every statistic; the column 'lost' of the per-cell table counts them.")
     consistency = consistency_table(summaries, settle_s)
     cost, sessions = cost_tables(manifest)
     prov = provenance(manifest, results_dir)

@@ -131,10 +131,34 @@ def test_run_summary_with_fewer_outages_than_columns():
     pos[:, :, 1] = np.linspace(0.0, 9.9, time_s.size)  # east error grows 0.1 m/s
     ds = xr.Dataset(
         {"pos_err": (("run", "time", "a"), pos), "vel_err": (("run", "time", "a"), zeros),
-         "euler_err": (("run", "time", "a"), zeros), "diverged": (("run",), np.zeros(n_runs, bool))},
-        coords={"run": np.arange(n_runs), "time": time_s},
+         "euler_err": (("run", "time", "a"), zeros), "diverged": (("run",), np.zeros(n_runs, bool)),
+         "nees": (("run", "time"), np.full((n_runs, time_s.size), 15.0))},
+        coords={"run": np.arange(n_runs), "time": time_s}, attrs={"nees_dof": 15},
     )
     table = run_summary(ds, [[50.0, 70.0]])
     assert len(table) == n_runs
     np.testing.assert_allclose(table["drift_outage1_m"], 2.0, atol=1e-12)  # 0.1 m/s x 20 s
     assert table["drift_outage2_m"].isna().all()
+
+
+def test_lost_runs_are_those_confidently_wrong_but_not_diverged():
+    """``nees_mean`` is the time mean after settle_s; ``lost`` = not diverged and nees_mean > 100 x dof."""
+    import xarray as xr
+
+    from navbench.metrics import LOST_NEES_FACTOR, run_summary
+
+    time_s = np.arange(0.0, 100.0, 1.0)
+    nees = np.full((4, time_s.size), 15.0)
+    nees[1, time_s >= 30.0] = 15.0 * LOST_NEES_FACTOR * 1.01  # lost after settling
+    nees[2, time_s < 30.0] = 1e9  # a bad start only: settled, not lost
+    nees[3, :] = 1e9  # numerically diverged: flagged as diverged, not as lost
+    zeros = np.zeros((4, time_s.size, 3))
+    ds = xr.Dataset(
+        {"pos_err": (("run", "time", "a"), zeros), "vel_err": (("run", "time", "a"), zeros),
+         "euler_err": (("run", "time", "a"), zeros), "nees": (("run", "time"), nees),
+         "diverged": (("run",), np.array([False, False, False, True]))},
+        coords={"run": np.arange(4), "time": time_s}, attrs={"nees_dof": 15},
+    )
+    table = run_summary(ds, [], settle_s=30.0)
+    np.testing.assert_allclose(table["nees_mean"][:3], [15.0, 15.0 * LOST_NEES_FACTOR * 1.01, 15.0])
+    assert table["lost"].tolist() == [False, True, False, False]

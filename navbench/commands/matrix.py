@@ -68,7 +68,8 @@ def run(args: argparse.Namespace) -> int:
             continue
         how = "reused" if cell.id in outcome.reused else f"{store.manifest['cells'][cell.id]['compute_s']:.1f} s"
         print(f"  complete {cell.id:<{width}}  pos RMS {rows['pos_rms_m'].mean():8.3f} m  yaw RMS "
-              f"{rows['yaw_rms_deg'].mean():7.3f} deg  diverged {int(rows['diverged'].sum()):3d}  ({how})")
+              f"{rows['yaw_rms_deg'].mean():7.3f} deg  diverged {int(rows['diverged'].sum()):3d}  "
+              f"lost {_count(rows, 'lost'):3d}  ({how})")
     print(f"computed {outcome.units_computed} unit(s) ({outcome.runs_computed} runs) in {outcome.wall_s:.1f} s "
           f"with {store.manifest['sessions'][-1].get('executor', executor.name)} executor "
           f"({store.manifest['sessions'][-1].get('workers', '?')} worker(s)); reused {len(outcome.reused)} cell(s)")
@@ -79,3 +80,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"wrote {out / 'manifest.json'}, {out / 'runs.parquet'} and {len(plan.cells)} cell dataset(s) in "
           f"{out / 'cells'}")
     return 0
+
+
+def _count(rows, column: str) -> int:
+    """True values of a boolean ``runs.parquet`` column (0 when a reused older cell lacks it)."""
+    return int(rows[column].fillna(False).astype(bool).sum()) if column in rows else 0

@@ -57,8 +57,9 @@ def run(args: argparse.Namespace) -> int:
     tmp = out / f".{strategy.id}.runs.csv.tmp"
     table.to_csv(tmp, index=False)
     tmp.replace(out / f"{strategy.id}.runs.csv")
-    n_div = int(table["diverged"].sum())
+    n_div, n_lost = int(table["diverged"].sum()), int(table["lost"].sum())
     print(f"{strategy.id}: {args.runs} runs in {wall_s:.1f} s; position RMS (t >= 30 s) mean "
-          f"{table['pos_rms_m'].mean():.3f} m; yaw RMS {table['yaw_rms_deg'].mean():.3f} deg; diverged {n_div}")
+          f"{table['pos_rms_m'].mean():.3f} m; yaw RMS {table['yaw_rms_deg'].mean():.3f} deg; diverged {n_div}; "
+          f"lost {n_lost}")
     print(f"wrote {out / (strategy.id + '.nc')} and {out / (strategy.id + '.runs.csv')}")
     return 0
