@@ -2,7 +2,8 @@
 
 The source owns one extra error-state block, ``omega`` (``δω = ω̂ − ω``, b frame, rad/s): its own angular-velocity
 estimate ω̂, propagated by RK4 integration of the run's *perturbed* model ``ω̇ = f_ω(ω, v_b, R, f_ctrl)`` (eq. 12), with
-``v̂_b = R̂ᵀ v̂_e`` and ``R̂`` from the INS and the measured actuators ``f_ctrl``. The filter's model knows no current.
+``v̂_b = R̂ᵀ v̂_e`` and ``R̂`` from the INS and the measured actuators ``f_ctrl``. The filter's model knows no current
+(unless ``estimate_current``: see :class:`VehicleDynamicsAiding`).
 
 Residuals at each filter step (``K`` IMU samples of ``dt_h`` per step ``dt = K dt_h``; bars are means over the step):
 
@@ -95,11 +96,28 @@ class VehicleDynamicsAiding:
     """Embedded VD aiding: extra state ω̂ (and optionally the water current), residuals z_ω and z_v every step.
 
     With ``estimate_current = true`` (beyond the paper: its §VI future work) the source also owns the block
-    ``current`` (2): the horizontal water current ĉ in e (north, east, m/s), a random walk of PSD
-    ``current_walk_psd``. The model then sees the water-relative velocity ``v̂_r = R̂ᵀ(v̂ − E ĉ)`` (eq. 21), and every
-    ``v̂_b`` of the linearisation above becomes ``v̂_r`` — for an irrotational, slowly varying current the
-    accelerometer relation keeps its form in water-relative terms: ``a_r = v̇_r + ω × v_r − Rᵀg − δb_a + n_a`` — with
-    the extra Jacobian columns ``∂z_v/∂δc = −(A_vv + [ω̄_r×]) R̂ᵀE`` and ``∂δω̇/∂δc = −A_ωv R̂ᵀE``.
+    ``current`` (2): the horizontal water current ĉ in e (north, east, m/s), a random walk ``ċ = w_c`` of PSD
+    ``current_walk_psd`` (q_c), prior 1σ ``current_sd_mps``. The model then sees the water-relative velocity
+    ``v̂_r = R̂ᵀ(v̂ − E ĉ)`` (eq. 21), and every ``v̂_b`` of the linearisation above becomes ``v̂_r``, with the extra
+    Jacobian columns ``∂z_v/∂δc = −(A_vv + [ω̄_r×]) R̂ᵀE`` and ``∂δω̇/∂δc = −A_ωv R̂ᵀE`` (exactly −H_vel E and
+    −F_ωv E: the model sees v and c only as v − c; the USBL's ground track separates them).
+
+    The accelerometer reads the water's acceleration: with ``v_e = R v_r + c``, ``a_r = v̇_r + ω × v_r − Rᵀg + Rᵀċ
+    − δb_a + n_a``, so ``z_v ∋ −R̂ᵀE Δc/dt`` for the current's change Δc over the step. Under the random walk Δc is
+    the step's process noise (Cov q_c dt; the error δc = ĉ − c moves by −Δc), so, as for the IMU noise (Remark 1)::
+
+        R[z_v, z_v] += (q_c/dt) R̂ᵀEEᵀR̂,    M[current, z_v] = +q_c EᵀR̂
+
+    The correlated update then reads a change of the current from the water acceleration in z_v, as well as from the
+    USBL track (a current switched on in 1 s is tracked through it; docs/results-morgado2014.md).
+
+    Settling (``settle_s``). The linearisation of f_v, f_ω in v_r is poor at the paper's initial errors (0.5 m/s on a
+    2 m/s vehicle; the strip cross-flow drag is not twice differentiable at zero cross-flow): measured along the runs,
+    z_v − H δx is 0.03–0.12 m/s² rms in the first second (up to 0.3 m/s² for 0.5 m/s velocity errors) and falls to
+    the 0.004 m/s² noise within ~10 s. A tight R then lets the filter's P collapse around wrong estimates, which the
+    one transponder corrects only slowly. For ``t < settle_s`` the source uses ``settle_accel_sd_mps2`` and
+    ``settle_omega_psd`` instead (never tighter than the steady values); the default ``settle_s = 0`` keeps the
+    paper's behaviour. (A P-dependent linearisation-error term would be the principled form; sources do not see P.)
     """
 
     def __init__(
@@ -115,13 +133,17 @@ class VehicleDynamicsAiding:
         estimate_current: bool = False,
         current_sd_mps: float = 0.2,
         current_walk_psd: float = 1e-5,
+        settle_s: float = 0.0,
+        settle_accel_sd_mps2: float = 1.0,
+        settle_omega_psd: float = 1e-2,
         name: str = "vehicle_dynamics",
     ):
         if level < 0:
             raise ConfigError(f"aiding.vehicle_dynamics.level = {level!r}: must be >= 0 (0, 1, 2, 3 or a relative 1σ)")
         for key, value in (("omega_model_psd", omega_model_psd), ("accel_model_sd_mps2", accel_model_sd_mps2),
                            ("initial_omega_sd_dps", initial_omega_sd_dps), ("current_sd_mps", current_sd_mps),
-                           ("current_walk_psd", current_walk_psd)):
+                           ("current_walk_psd", current_walk_psd), ("settle_s", settle_s),
+                           ("settle_accel_sd_mps2", settle_accel_sd_mps2), ("settle_omega_psd", settle_omega_psd)):
             if not value >= 0:
                 raise ConfigError(f"aiding.vehicle_dynamics.{key} = {value!r}: must be >= 0")
         setup.sensor(actuators, needed_by="aiding vehicle_dynamics (measured f_ctrl)")
@@ -145,6 +167,10 @@ class VehicleDynamicsAiding:
         self.dt = 1.0 / setup.scenario["scenario"]["filter_rate_hz"]
         self.omega_model_psd = omega_model_psd
         self.accel_model_var = accel_model_sd_mps2**2
+        # Settling phase: never tighter than the steady tuning (max), so settle_s only ever loosens the filter.
+        self.settle_s = float(settle_s)
+        self.settle_omega_psd = max(settle_omega_psd, omega_model_psd)
+        self.settle_accel_var = max(settle_accel_sd_mps2**2, self.accel_model_var)
         self.initial_omega_var = (initial_omega_sd_dps * np.pi / 180.0) ** 2
         n = setup.n_runs
         self.omega_b = np.zeros((n, 3))  # ω̂
@@ -203,7 +229,8 @@ class VehicleDynamicsAiding:
             ("omega", "att"): jac["wv"] @ mat_be @ so3.skew(rows_vel_e) + jac["wR"],
         }
         G = {("omega", "vd_omega_model"): np.eye(3)}
-        psd = {"vd_omega_model": np.full(3, self.omega_model_psd)}
+        settling = ctx.time_s < self.settle_s
+        psd = {"vd_omega_model": np.full(3, self.settle_omega_psd if settling else self.omega_model_psd)}
         if self.estimate_current:
             F[("omega", "current")] = -jac["wv"] @ mat_be @ _E_HORIZONTAL
             G[("current", "current_walk")] = np.eye(2)
@@ -262,13 +289,24 @@ class VehicleDynamicsAiding:
         R[:, :3, :3] = s_g * np.eye(3)
         R[:, :3, 3:] = -s_g * np.swapaxes(skew_vel_b, 1, 2)  # E[n̄_ω (−[v̂_b×] n̄_ω)ᵀ] = −s_g [v̂_b×]ᵀ
         R[:, 3:, :3] = -s_g * skew_vel_b
-        R[:, 3:, 3:] = (s_a + self.accel_model_var) * np.eye(3) + s_g * skew_vel_b @ np.swapaxes(skew_vel_b, 1, 2)
+        model_var = self.settle_accel_var if ctx.time_s < self.settle_s else self.accel_model_var
+        R[:, 3:, 3:] = (s_a + model_var) * np.eye(3) + s_g * skew_vel_b @ np.swapaxes(skew_vel_b, 1, 2)
         cross = {}
         if self.cross_covariance:
             cross = {
                 "vel": np.concatenate([zeros, -self.q_acc * nav.mat_eb], axis=2),
                 "att": np.concatenate([self.q_gyro * nav.mat_eb, self.q_gyro * nav.mat_eb @ skew_vel_b], axis=2),
             }
+        if self.estimate_current:
+            # The random-walk current makes the water accelerate: the accelerometer reads v̇_r + ω×v_r − Rᵀg + Rᵀċ,
+            # so z_v ∋ −R̂ᵀE Δc/dt with Δc = ∫ċ dt over this step (Cov q_c dt). The error δc = ĉ − c moves by
+            # w = −Δc in that step (ĉ is held), so R gains (q_c/dt) R̂ᵀEEᵀR̂ and M[current, z_v] = E[w (−R̂ᵀEΔc/dt)ᵀ]
+            # = +q_c EᵀR̂ (class docstring).
+            mat_be_h = mat_be @ _E_HORIZONTAL  # R̂ᵀE (N, 3, 2)
+            R[:, 3:, 3:] += (self.current_walk_psd / self.dt) * mat_be_h @ np.swapaxes(mat_be_h, 1, 2)
+            if self.cross_covariance:
+                cross["current"] = np.concatenate(
+                    [np.zeros((n, 2, 3)), self.current_walk_psd * np.swapaxes(mat_be_h, 1, 2)], axis=2)
         # A run without a fresh actuator sample (or with non-finite data) skips the VD update at this step.
         valid = self._fctrl_fresh & np.all(np.isfinite(z), axis=1)
         return AidingResult(z=np.where(valid[:, None], z, 0.0), H=H, R=R, valid=valid, cross_cov=cross)
@@ -287,11 +325,16 @@ class VehicleDynamicsAiding:
         return err
 
     def diagnostics(self, truth: Truth, index: int) -> dict[str, np.ndarray]:
-        """The VD model's own errors (paper Figs. 7–9), b frame: integrated velocity, acceleration, angular rate."""
+        """The VD model's own errors (paper Figs. 7–9), b frame: integrated velocity, acceleration, angular rate
+        (N, 3) each; with ``estimate_current`` also ``vd_current_err_n``, ``vd_current_err_e`` (N,) m/s, e frame."""
         if self._f_v is None:  # before the first step: nothing evaluated yet (recorded as NaN)
             return {}
-        return {
+        out = {
             "vd_vel_err": self.vel_vd_b - truth.vel_b[index],
             "vd_acc_err": self._f_v - truth.acc_b[index],
             "vd_omega_err": self.omega_b - truth.omega_b[index],
         }
+        if self.estimate_current:  # ĉ − c, north and east (m/s), one (N,) series each: results keep them per run
+            err = self.current_e[:, :2] - truth.current_e[index, :2]
+            out["vd_current_err_n"], out["vd_current_err_e"] = err[:, 0], err[:, 1]
+        return out
