@@ -5,8 +5,15 @@ Run:  OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/bench_ekf.py [--backend
 The structure is the paper's: strapdown F (pos-vel I, vel-att, vel-bias_acc, att-bias_gyro), ``omega`` rows dense
 to vel, att, bias_gyro, omega; H of 9 rows on vel, att, bias_acc, bias_gyro, omega; M non-zero on vel and att rows.
 Prints µs per run-step at N = 1, 10, 100, 1000 for each backend (the numba kernels and the numpy reference path),
-the numba kernels' first-call (compile or cache-load) time, and the machine (CPU, numpy, numba, BLAS). Timing: best
-of several repeats of a block of steps (the minimum is the least disturbed by other processes on a shared machine).
+the numba kernels' first-call (compile or cache-load) time, and the machine (CPU, numpy, numba, BLAS). Timing: the
+least CPU time of this thread (``time.thread_time``: time spent descheduled by other processes on a shared machine
+does not count) over several repeats of a block of steps.
+
+``--against DIR [DIR ...]``: A/B of the numba step against other versions of the EKF (directories holding a
+``navbench/`` package, e.g. a copy of the tree before a change) in this one process: each version's ``ekf.py`` and
+``_ekf_kernels.py`` are loaded as separate modules and the step blocks of all versions interleaved, so that they see
+the same machine load; ``--instances`` filters per version, as one filter's timing also depends on where its arrays
+lie in memory. Prints, per version, the least µs per run-step of each filter and their median.
 """
 
 from __future__ import annotations
@@ -82,13 +89,13 @@ def make_problem(n_runs: int, seed: int = 0):
 
 
 def _best(fn, steps: int, repeats: int) -> float:
-    """Best wall time of ``steps`` calls of ``fn``, over ``repeats`` blocks (s per call)."""
+    """Least thread CPU time of ``steps`` calls of ``fn``, over ``repeats`` blocks (s per call)."""
     best = np.inf
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         for _ in range(steps):
             fn()
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, time.thread_time() - t0)
     return best / steps
 
 
@@ -136,6 +143,67 @@ def time_dense_predict(n_runs: int, steps: int, repeats: int) -> dict[str, float
     return {"dense predict": dense / n_runs * 1e6, "block predict": block / n_runs * 1e6}
 
 
+def _load_version(tree: str, tag: str):
+    """``ekf.py`` and ``_ekf_kernels.py`` of ``tree/navbench`` as modules ``_ab_ekf_<tag>``, ``_ab_kern_<tag>``, copied
+    into a scratch directory on ``sys.path`` (importable by name, so numba caches their kernels next to the copies)."""
+    import importlib
+    import shutil
+    import sys
+    import tempfile
+
+    scratch = os.path.join(tempfile.gettempdir(), "navbench-bench-ekf-ab")
+    os.makedirs(scratch, exist_ok=True)
+    if scratch not in sys.path:
+        sys.path.insert(0, scratch)
+    for name, dst in (("_ekf_kernels.py", f"_ab_kern_{tag}.py"), ("ekf.py", f"_ab_ekf_{tag}.py")):
+        src_path, dst_path = os.path.join(tree, "navbench", name), os.path.join(scratch, dst)
+        with open(src_path) as fh:
+            text = fh.read()
+        if os.path.exists(dst_path):
+            with open(dst_path) as fh:
+                if fh.read() == text:
+                    continue
+        shutil.copy(src_path, dst_path)
+    kernels, ekf = importlib.import_module(f"_ab_kern_{tag}"), importlib.import_module(f"_ab_ekf_{tag}")
+    ekf._KERNELS[:] = [kernels]  # its own kernels, not the installed navbench's
+    return ekf
+
+
+def compare_versions(trees: list[str], n_runs: int, blocks: int, instances: int = 3) -> list[tuple[str, list[float]]]:
+    """Per version (this tree, then ``trees``): the least µs per run-step over ``blocks`` blocks of numba steps, for
+    each of ``instances`` filters. Blocks are interleaved over versions and instances (order reversed every other
+    round) in one process, so every version sees the same machine load. Several instances because the same code
+    runs up to ~15 % faster or slower in one filter than in another (where its arrays happen to lie in memory)."""
+    import hashlib
+
+    import navbench.ekf
+
+    versions = [("this tree", navbench.ekf)]
+    versions += [(tree, _load_version(tree, hashlib.md5(os.path.abspath(tree).encode()).hexdigest()[:10]))
+                 for tree in trees]  # fmt: skip
+    model, result, P0 = make_problem(n_runs)
+    steps = max(10, 10000 // n_runs)
+
+    def block(ekf) -> float:
+        t0 = time.thread_time()
+        for _ in range(steps):
+            ekf.predict(model, DT)
+            ekf.update(result)
+            ekf.reset()
+        return (time.thread_time() - t0) / steps / n_runs * 1e6
+
+    filters = [[module.ErrorStateEKF(LAYOUT, P0, backend="numba") for _ in range(instances)] for _, module in versions]
+    flat = [ekf for group in filters for ekf in group]
+    for ekf in flat:
+        block(ekf)  # compile or load the kernels, build the plans
+    best = [np.inf] * len(flat)
+    for b in range(blocks):
+        for i in range(len(flat)) if b % 2 == 0 else reversed(range(len(flat))):
+            best[i] = min(best[i], block(flat[i]))
+    assert not any(ekf.diverged.any() for ekf in flat)
+    return [(label, best[v * instances:(v + 1) * instances]) for v, (label, _) in enumerate(versions)]
+
+
 def machine() -> str:
     cpu = "unknown"
     try:
@@ -166,8 +234,17 @@ def main() -> None:
     parser.add_argument("--compare-dense", action="store_true", help="also time the dense predict")
     parser.add_argument("--runs", type=int, nargs="*", default=[1, 10, 100, 1000])
     parser.add_argument("--backend", nargs="*", default=["numba", "numpy"], choices=["numba", "numpy"])
+    parser.add_argument("--against", nargs="+", metavar="DIR", help="A/B against the navbench/ of other trees")
+    parser.add_argument("--blocks", type=int, default=30, help="interleaved blocks per filter (--against)")
+    parser.add_argument("--instances", type=int, default=3, help="filters per version (--against)")
     args = parser.parse_args()
     print(machine())
+    if args.against:
+        for n_runs in args.runs:
+            print(f"N = {n_runs}: numba step, µs per run-step, least of {args.blocks} interleaved blocks per filter")
+            for label, best in compare_versions(args.against, n_runs, args.blocks, args.instances):
+                print(f"  median {np.median(best):6.2f}  (filters: {' '.join(f'{t:.2f}' for t in best)})   {label}")
+        return
     if "numba" in args.backend:
         print(f"numba kernels, first step in this process: {first_call_s():.2f} s (compile, or load from cache)")
     if args.profile:

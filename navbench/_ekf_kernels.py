@@ -11,8 +11,11 @@ run) was ~1.5x slower: short rows leave the vector units waiting on the accumula
 (``benchmarks/ekf.md``).
 
 Sparsity. The block structure comes in as index arrays built once per structure by ``navbench.ekf``: the
-element-level patterns of the matrices read (CSR rows: row ``i`` reads columns ``idx[ptr[i]:ptr[i + 1]]``) and the
-entry maps of the packed F, G and PSD blocks; zero blocks cost nothing.
+element-level patterns of the matrices (CSR rows: row ``i`` reads columns ``idx[ptr[i]:ptr[i + 1]]``), the entry
+maps of the packed F, G and PSD blocks, and index programs of the sparse-sparse products (:func:`_pair_product`);
+zero blocks cost nothing. Sparse matrices live compactly on their patterns, ``(nnz, lanes)``, not as dense
+``(n, n, lanes)`` arrays: the kernels are bound by the traffic between L2 and the vector units (~0.3 vector
+multiply-adds per cycle), so bytes moved, not multiply-adds, set their cost (``benchmarks/ekf.md``).
 
 Arithmetic. The numpy path's formulas, so both agree to rounding (summation order differs). No fastmath: the
 divergence screens rely on IEEE NaN/inf semantics, and without reassociation or contraction a lane computed in a
@@ -30,99 +33,90 @@ _JIT = {"cache": True, "nogil": True}
 
 
 @njit(**_JIT)
-def _csr_matmul(out, val, ptr, idx, src, lo, hi, scale, add, lower=False):
-    """``out = scale · (val src) + add`` per lane, all ``(rows, cols, lanes)``: ``val`` is read on its CSR pattern
-    only and row ``k`` of ``src`` on its non-zero columns ``lo[k]:hi[k]`` only. ``lower``: the lower triangle only
-    (columns ``j ≤ i``; the rest of ``out`` is left as it was).
-
-    Whole matrices per call: passing arrays costs reference-count updates, so it is never called per row.
-    """
-    n_rows, n_cols, nl = out.shape
-    for i in range(n_rows):
-        n = i + 1 if lower else n_cols
-        for j in range(n):
+def _pair_product(ws, prog, scale):
+    """A sparse product on compact storage, in the rows of ``ws (rows, lanes)`` (the kernel's compact scratch):
+    ``out[e] = scale · Σ_q x[ia[q]] y[ib[q]] + add[iadd[e]]`` per lane, ``q`` over the pairs ``ptr[e]:ptr[e + 1]``
+    of output entry ``e`` (the structurally non-zero products only), where ``out, x, y, add`` are ``ws`` from the
+    rows ``o0, x0, y0, a0`` on. ``prog`` (built by ``navbench.ekf._pair_program``): ``[n_out, o0, x0, y0, a0,
+    ptr (n_out + 1), ia, ib, iadd (n_out)]``. Every entry's pairs are padded to a multiple of three, and a missing
+    add term is given, with ``ws``'s last row, which holds zeros (``0·0`` and ``+ 0`` change no bits). So an entry
+    of up to three pairs (most of them) is one pass over the lanes, ``(p₁ + p₂ + p₃)·scale + add``; longer ones
+    assign, accumulate three terms per pass, and scale in their last pass. (The four operands are separate views:
+    with one array LLVM cannot prove the rows apart and does not vectorise.)"""
+    n_out = prog[0]
+    out, x, y, add = ws[prog[1]:], ws[prog[2]:], ws[prog[3]:], ws[prog[4]:]
+    ptr = prog[5:6 + n_out]
+    n_pairs = ptr[n_out]
+    ia, ib = prog[6 + n_out:6 + n_out + n_pairs], prog[6 + n_out + n_pairs:6 + n_out + 2 * n_pairs]
+    iadd = prog[6 + n_out + 2 * n_pairs:]
+    nl = ws.shape[1]
+    for e in range(n_out):
+        q, stop, k = ptr[e], ptr[e + 1], iadd[e]
+        a1, a2, a3, b1, b2, b3 = ia[q], ia[q + 1], ia[q + 2], ib[q], ib[q + 1], ib[q + 2]
+        if stop - q == 3:
             for lane in range(nl):
-                out[i, j, lane] = 0.0
-        p, stop = ptr[i], ptr[i + 1]
-        while p + 2 < stop:  # three terms per pass: a third of the accumulator loads and stores (~1.3x faster)
-            k1, k2, k3 = idx[p], idx[p + 1], idx[p + 2]
-            for j in range(min(lo[k1], lo[k2], lo[k3]), min(n, max(hi[k1], hi[k2], hi[k3]))):
-                for lane in range(nl):
-                    out[i, j, lane] += (val[i, k1, lane] * src[k1, j, lane] + val[i, k2, lane] * src[k2, j, lane]
-                                        + val[i, k3, lane] * src[k3, j, lane])  # fmt: skip
-            p += 3
-        while p < stop:
-            k = idx[p]
-            for j in range(lo[k], min(n, hi[k])):
-                for lane in range(nl):
-                    out[i, j, lane] += val[i, k, lane] * src[k, j, lane]
-            p += 1
-        if add is not None:
-            for j in range(n):
-                for lane in range(nl):
-                    out[i, j, lane] = out[i, j, lane] * scale + add[i, j, lane]
-        elif scale != 1.0:
-            for j in range(n):
-                for lane in range(nl):
-                    out[i, j, lane] *= scale
+                out[e, lane] = (x[a1, lane] * y[b1, lane] + x[a2, lane] * y[b2, lane]
+                                + x[a3, lane] * y[b3, lane]) * scale + add[k, lane]  # fmt: skip
+            continue
+        for lane in range(nl):
+            out[e, lane] = x[a1, lane] * y[b1, lane] + x[a2, lane] * y[b2, lane] + x[a3, lane] * y[b3, lane]
+        q += 3
+        while q + 3 < stop:
+            a1, a2, a3, b1, b2, b3 = ia[q], ia[q + 1], ia[q + 2], ib[q], ib[q + 1], ib[q + 2]
+            for lane in range(nl):
+                out[e, lane] += x[a1, lane] * y[b1, lane] + x[a2, lane] * y[b2, lane] + x[a3, lane] * y[b3, lane]
+            q += 3
+        a1, a2, a3, b1, b2, b3 = ia[q], ia[q + 1], ia[q + 2], ib[q], ib[q + 1], ib[q + 2]
+        for lane in range(nl):
+            out[e, lane] = (out[e, lane] + (x[a1, lane] * y[b1, lane] + x[a2, lane] * y[b2, lane]
+                                            + x[a3, lane] * y[b3, lane])) * scale + add[k, lane]  # fmt: skip
 
 
 @njit(**_JIT)
-def _csr_matmul_nt_lower(out, val, ptr, idx, src):
-    """``out[i, j] = Σ_k val[i, k] src[j, k]`` (``val srcᵀ``) on the lower triangle ``j ≤ i``, per lane, ``val``
-    read on its CSR pattern; three terms per pass as in :func:`_csr_matmul`."""
-    n_rows, nl = out.shape[0], out.shape[2]
-    for i in range(n_rows):
-        for j in range(i + 1):
-            for lane in range(nl):
-                out[i, j, lane] = 0.0
-        p, stop = ptr[i], ptr[i + 1]
-        while p + 2 < stop:
-            k1, k2, k3 = idx[p], idx[p + 1], idx[p + 2]
-            for j in range(i + 1):
-                for lane in range(nl):
-                    out[i, j, lane] += (val[i, k1, lane] * src[j, k1, lane] + val[i, k2, lane] * src[j, k2, lane]
-                                        + val[i, k3, lane] * src[j, k3, lane])  # fmt: skip
-            p += 3
-        while p < stop:
-            k = idx[p]
-            for j in range(i + 1):
-                for lane in range(nl):
-                    out[i, j, lane] += val[i, k, lane] * src[j, k, lane]
-            p += 1
-
-
-@njit(**_JIT)
-def predict(x, P_g, diverged, f_pack, f_row, f_col, f_src, g_pack, g_row, g_col, g_src, psd_pack,
-            a_ptr, a_idx, psi_ptr, psi_idx, gh_ptr, gh_idx, spans, dt, neg_var_tol, ws_nn, ws_gh, ws_ght):  # fmt: skip
+def predict(x, P_g, diverged, f_pack, f_pos, g_pack, g_pos, g_col, psd_pack, t_prog, psi_prog, qt_prog, b_prog,
+            psi_ptr, psi_idx, qt_ij, b_map, c_off, dt, neg_var_tol, ws_nn, ws_c):  # fmt: skip
     """``x ← Φx``, ``P ← ΦPΦᵀ + Qd`` in place for every run not ``diverged`` (the numpy path's series).
 
     x (N, n) · P_g (n_groups, n, n, lanes): P of run ``g·lanes + lane`` at ``P_g[g, :, :, lane]`` (the filter's
     persistent runs-last layout, :func:`runs_to_groups`) · diverged (N,) bool, set for runs whose result would be
-    non-finite or lose a variance (those keep their ``x, P``). F enters packed runs-last, ``f_pack (nF, N_pad)``
-    with ``N_pad ≥ N`` a multiple of the group size (zero padding): ``A[f_row[p], f_col[p]] = f_pack[f_src[p], run]
-    · dt``; G and the PSDs likewise:
-    ``Gh[g_row[p], g_col[p]] = g_pack[g_src[p], run] · sqrt(psd_pack[g_col[p], run] · dt/3)``.
-    Patterns (CSR): A's, Ψ's (A's with the fill-in of A², A³) and Gh's; ``spans (5, 2, n)``: the non-zero column
-    range ``[lo, hi)`` of every row of A, T, Ghᵀ, Qt and a dense matrix (in that order). Scratch, reused from call
-    to call (A's, Gh's entries off the pattern must be zero; the group size is ``lanes``): ``ws_nn (7, n, n, lanes)``,
-    ``ws_gh (n, n_noise, lanes)``, ``ws_ght (n_noise, n, lanes)``. With ``Qt = Gh Ghᵀ = Qc dt/3``,
-    ``P̃ = P + Qt``, ``U = ΨP̃``, ``E = ½P̃ + Qt + U + ½ A Qt``::
+    non-finite or lose a variance (those keep their ``x, P`` bit for bit). F, G and the PSDs enter packed runs-last
+    by :func:`pack_model`, ``(entries, N_pad)``, ``N_pad ≥ N`` a multiple of the group size (the pad repeats the
+    last run): pack entry ``p`` of F is entry ``f_pos[p]`` of A = F dt on A's pattern,
+    ``A[f_pos[p]] = f_pack[p, run] · dt``; of G, ``Gh[g_pos[p]] = g_pack[p, run] · sqrt(psd_pack[g_col[p], run] ·
+    dt/3)``.
 
-        P ← E + Eᵀ + Ψ Uᵀ    (ΨUᵀ = ΨP̃Ψᵀ: its lower triangle only, mirrored, so P is exactly symmetric).
+    With ``Qt = Gh Ghᵀ = Qc dt/3``, ``P̃ = P + Qt``, ``B = Qt + ½ A Qt``::
+
+        T = A + A²/3,  Ψ = A + ½ A T,  Y = ΦP̃ = P̃ + Ψ P̃,   P ← Y + Y Ψᵀ + B + Bᵀ   (= ΦP̃Φᵀ + 2Qt + Sym(½AQt))
+
+    the new P formed on its lower triangle and mirrored, so P stays exactly symmetric.
+
+    Layout of one group (``nl`` lanes). A, T, Ψ, Gh, Qt, B are compact on their patterns: the regions of
+    ``ws_c (rows, nl)`` starting at ``c_off`` hold A · T, then B · Ψ · Gh, then P's kept entries · Qt · P's old
+    diagonal · a row of zeros (a region's second tenant is written once its first is dead): ~410 lane vectors at
+    n = 18 instead of the ~2300 of 7 dense ``(n, n, nl)`` arrays. T, Ψ, Qt and B are :func:`_pair_product` programs
+    (``*_prog``); Ψ's CSR (``psi_ptr, psi_idx``) drives the two dense products. P̃ is formed in P itself, on Qt's
+    pattern ``qt_ij (2, nnz)`` only: the old entries there are kept, and put back (bit for bit) in every lane that is
+    not written back (frozen, diverging or pad). The only other dense array is the new P's lower triangle,
+    ``ws_nn[:n]`` of ``ws_nn (n + 1, n, nl)``: P is taken row by row, Y's row ``i`` (``ws_nn[n]``, in L1) and then
+    the new P's row ``i``, which needs no other row of Y. ``b_map (n, n)``: B's entry at ``(i, j)`` (−1: zero).
     """
     n_runs, n = x.shape
     n_noise = psd_pack.shape[0]
-    nl = ws_nn.shape[3]
+    nl = ws_nn.shape[2]
     if P_g.shape[3] != nl or P_g.shape[0] * nl < n_runs:
         raise ValueError("P_g and the scratch arrays disagree on the group size")
-    A, T, Psi, Qt, Pt, U, AQ = ws_nn[0], ws_nn[1], ws_nn[2], ws_nn[3], ws_nn[4], ws_nn[5], ws_nn[6]
-    P_new = T  # T is dead once Ψ is formed: it takes Ψ P̃ Ψᵀ, then (in place, entry by entry) the new P
-    Gh, GhT = ws_gh, ws_ght
+    Pn, Yr = ws_nn[:n], ws_nn[n]  # the new P (lower triangle), one row of Y = ΦP̃
+    n_qt = qt_ij.shape[1]
+    Ac, Psc = ws_c[c_off[0]:c_off[1]], ws_c[c_off[2]:c_off[3]]
+    Qtc, var_old = ws_c[c_off[4]:c_off[5]], ws_c[c_off[5]:c_off[6]]
+    Bc = ws_c[c_off[1]:c_off[1] + b_prog[0]]  # B overwrites T (dead by then)
+    Ghc, kept = ws_c[c_off[3]:c_off[3] + g_pos.size], ws_c[c_off[3]:c_off[3] + n_qt]  # kept overwrites Gh
+    for lane in range(nl):
+        ws_c[c_off[6], lane] = 0.0  # the zero row of the pair programs (the arena's memory is shared)
     amp = np.empty((n_noise, nl))
     xc, dx = np.empty((n, nl)), np.empty((n, nl))
     live, x_nonzero, ok = np.empty(nl, np.bool_), np.empty(nl, np.bool_), np.empty(nl, np.bool_)
-    src = np.empty(nl, np.intp)
     total, dx_total = np.empty(nl), np.empty(nl)
     third = dt / 3.0
     for r0 in range(0, n_runs, nl):
@@ -134,129 +128,196 @@ def predict(x, P_g, diverged, f_pack, f_row, f_col, f_src, g_pack, g_row, g_col,
             n_live += live[lane]
         if n_live == 0:
             continue
-        # Gather x runs-last (P is already so). Every lane is computed (lanes never mix): dead lanes (frozen runs,
-        # and the pad of a short last group: the last run's x and whatever P it was last copied in with) are simply
-        # not written back.
+        # Every lane is computed (lanes never mix): dead lanes (frozen runs, and the pad of a short last group: the
+        # last run's x and whatever P it was last copied in with) are simply not written back.
+        any_x = False
         for lane in range(nl):
-            src[lane] = min(r0 + lane, n_runs - 1)
+            src = min(r0 + lane, n_runs - 1)
             x_nonzero[lane] = False
             for i in range(n):
-                if x[src[lane], i] != 0.0:
+                if x[src, i] != 0.0:
                     x_nonzero[lane] = True
-        for p in range(f_src.size):  # the packs are runs-last too: contiguous loads and stores
-            q = f_src[p]
+            any_x = any_x or x_nonzero[lane]
+        for p in range(f_pos.size):  # the packs are runs-last too: contiguous loads and stores
+            e = f_pos[p]
             for lane in range(nl):
-                A[f_row[p], f_col[p], lane] = f_pack[q, r0 + lane] * dt
+                Ac[e, lane] = f_pack[p, r0 + lane] * dt
         for w in range(n_noise):
             for lane in range(nl):
                 amp[w, lane] = np.sqrt(psd_pack[w, r0 + lane] * third)
-        for p in range(g_src.size):
-            q, row, col = g_src[p], g_row[p], g_col[p]
+        for p in range(g_pos.size):
+            e, w = g_pos[p], g_col[p]
             for lane in range(nl):
-                v = g_pack[q, r0 + lane] * amp[col, lane]
-                Gh[row, col, lane] = v
-                GhT[col, row, lane] = v
+                Ghc[e, lane] = g_pack[p, r0 + lane] * amp[w, lane]
+        _pair_product(ws_c, t_prog, 1.0 / 3.0)  # T = A + A²/3
+        _pair_product(ws_c, psi_prog, 0.5)  # Ψ = A + ½ A T  (= A + A²/2 + A³/6)
+        _pair_product(ws_c, qt_prog, 1.0)  # Qt = Gh Ghᵀ
+        _pair_product(ws_c, b_prog, 0.5)  # B = Qt + ½ A Qt (into T's region: T is dead)
+        # P̃ = P + Qt in place, on Qt's pattern; the old entries and diagonal kept for the lanes not written back.
         for i in range(n):
             for lane in range(nl):
-                xc[i, lane] = x[src[lane], i]
-        # T = A + A²/3, Ψ = A + ½ A T  (= A + A²/2 + A³/6); Qt = Gh Ghᵀ; P̃ = P + Qt.
-        _csr_matmul(T, A, a_ptr, a_idx, A, spans[0, 0], spans[0, 1], 1.0 / 3.0, A)
-        _csr_matmul(Psi, A, a_ptr, a_idx, T, spans[1, 0], spans[1, 1], 0.5, A)
-        _csr_matmul(Qt, Gh, gh_ptr, gh_idx, GhT, spans[2, 0], spans[2, 1], 1.0, None)
-        for i in range(n):
-            for j in range(n):
-                for lane in range(nl):
-                    Pt[i, j, lane] = Pg[i, j, lane] + Qt[i, j, lane]
-        _csr_matmul(U, Psi, psi_ptr, psi_idx, Pt, spans[4, 0], spans[4, 1], 1.0, None)  # Ψ P̃
-        _csr_matmul(AQ, A, a_ptr, a_idx, Qt, spans[3, 0], spans[3, 1], 1.0, None)  # A Qt
-        # Ψ P̃ Ψᵀ = Ψ Uᵀ: its lower triangle, read off U directly (no transposed copy); mirrored on write-back.
-        _csr_matmul_nt_lower(P_new, Psi, psi_ptr, psi_idx, U)
+                var_old[i, lane] = Pg[i, i, lane]
+        for e in range(n_qt):
+            i, j = qt_ij[0, e], qt_ij[1, e]
+            for lane in range(nl):
+                kept[e, lane] = Pg[i, j, lane]
+                Pg[i, j, lane] += Qtc[e, lane]
+        # Row by row: Y_i = P̃_i + (Ψ P̃)_i, then row i of the new P, which needs Y's row i only:
+        # Pn_ij = Y_ij + Σ_k Y_ik Ψ_jk + B_ij + B_ji (j ≤ i). Y is never stored whole: its row stays in L1.
         for lane in range(nl):
             total[lane] = 0.0
         for i in range(n):
+            p, stop = psi_ptr[i], psi_ptr[i + 1]
+            if p == stop:
+                Yi = Pg[i]  # Ψ's row is zero: Y_i = P̃_i
+            else:
+                Yi = Yr  # three terms per pass; the first pass starts from P̃'s row (no zeroing pass)
+                k1 = psi_idx[p]
+                if stop - p >= 3:
+                    k2, k3 = psi_idx[p + 1], psi_idx[p + 2]
+                    for j in range(n):
+                        for lane in range(nl):
+                            Yr[j, lane] = Pg[i, j, lane] + (Psc[p, lane] * Pg[k1, j, lane]
+                                                           + Psc[p + 1, lane] * Pg[k2, j, lane]
+                                                           + Psc[p + 2, lane] * Pg[k3, j, lane])  # fmt: skip
+                    p += 3
+                else:
+                    for j in range(n):
+                        for lane in range(nl):
+                            Yr[j, lane] = Pg[i, j, lane] + Psc[p, lane] * Pg[k1, j, lane]
+                    p += 1
+                while p + 2 < stop:
+                    k1, k2, k3 = psi_idx[p], psi_idx[p + 1], psi_idx[p + 2]
+                    for j in range(n):
+                        for lane in range(nl):
+                            Yr[j, lane] += (Psc[p, lane] * Pg[k1, j, lane] + Psc[p + 1, lane] * Pg[k2, j, lane]
+                                            + Psc[p + 2, lane] * Pg[k3, j, lane])  # fmt: skip
+                    p += 3
+                while p < stop:
+                    k1 = psi_idx[p]
+                    for j in range(n):
+                        for lane in range(nl):
+                            Yr[j, lane] += Psc[p, lane] * Pg[k1, j, lane]
+                    p += 1
+            Pni = Pn[i]
             for j in range(i + 1):
-                for lane in range(nl):  # E_ij, E_ji formed on the fly (not stored: one pass less)
-                    e_ij = 0.5 * Pt[i, j, lane] + Qt[i, j, lane] + U[i, j, lane] + 0.5 * AQ[i, j, lane]
-                    e_ji = 0.5 * Pt[j, i, lane] + Qt[j, i, lane] + U[j, i, lane] + 0.5 * AQ[j, i, lane]
-                    P_new[i, j, lane] = e_ij + e_ji + P_new[i, j, lane]
-                    total[lane] += P_new[i, j, lane]
-        for i in range(n):
-            for lane in range(nl):
-                dx[i, lane] = 0.0
-            for p in range(psi_ptr[i], psi_ptr[i + 1]):
-                k = psi_idx[p]
+                b1, b2 = b_map[i, j], b_map[j, i]
+                if b1 >= 0 and b2 >= 0:
+                    for lane in range(nl):
+                        Pni[j, lane] = Yi[j, lane] + (Bc[b1, lane] + Bc[b2, lane])
+                elif b1 >= 0 or b2 >= 0:
+                    b = max(b1, b2)
+                    for lane in range(nl):
+                        Pni[j, lane] = Yi[j, lane] + Bc[b, lane]
+                else:
+                    for lane in range(nl):
+                        Pni[j, lane] = Yi[j, lane]
+                p, stop = psi_ptr[j], psi_ptr[j + 1]
+                while p + 2 < stop:
+                    k1, k2, k3 = psi_idx[p], psi_idx[p + 1], psi_idx[p + 2]
+                    for lane in range(nl):
+                        Pni[j, lane] += (Yi[k1, lane] * Psc[p, lane] + Yi[k2, lane] * Psc[p + 1, lane]
+                                         + Yi[k3, lane] * Psc[p + 2, lane])  # fmt: skip
+                    p += 3
+                while p < stop:
+                    k1 = psi_idx[p]
+                    for lane in range(nl):
+                        Pni[j, lane] += Yi[k1, lane] * Psc[p, lane]
+                    p += 1
+            for j in range(i + 1):
                 for lane in range(nl):
-                    dx[i, lane] += Psi[i, k, lane] * xc[k, lane]
-        for lane in range(nl):
-            dx_total[lane] = 0.0
-        for i in range(n):
+                    total[lane] += Pni[j, lane]
+        if any_x:
+            for i in range(n):
+                for lane in range(nl):
+                    xc[i, lane] = x[min(r0 + lane, n_runs - 1), i]
+            for i in range(n):
+                for lane in range(nl):
+                    dx[i, lane] = 0.0
+                for p in range(psi_ptr[i], psi_ptr[i + 1]):
+                    k = psi_idx[p]
+                    for lane in range(nl):
+                        dx[i, lane] += Psc[p, lane] * xc[k, lane]
             for lane in range(nl):
-                dx_total[lane] += dx[i, lane]
+                dx_total[lane] = 0.0
+            for i in range(n):
+                for lane in range(nl):
+                    dx_total[lane] += dx[i, lane]
         # Screen lane-wise, then write back.
+        n_bad = 0
         for lane in range(nl):
             ok[lane] = live[lane] and np.isfinite(total[lane])
             if x_nonzero[lane]:  # x is zero after every reset: Φx = x, nothing to add
                 ok[lane] = ok[lane] and np.isfinite(dx_total[lane])
         for i in range(n):
             for lane in range(nl):
-                var_old, var_new = Pg[i, i, lane], P_new[i, i, lane]
-                scale = abs(var_old) + abs(var_new - var_old)
-                if not var_new >= -neg_var_tol * scale:  # written so that NaN counts as lost
+                v_old, v_new = var_old[i, lane], Pn[i, i, lane]
+                scale = abs(v_old) + abs(v_new - v_old)
+                if not v_new >= -neg_var_tol * scale:  # written so that NaN counts as lost
                     ok[lane] = False
         for lane in range(nl):
             if live[lane] and not ok[lane]:
                 diverged[r0 + lane] = True
-        # Write back as selects over the lanes (vectorised; a lane not ok keeps its P bit for bit).
+            n_bad += not ok[lane]
+        # Write back as selects over the lanes (vectorised); a lane not ok gets its old P̃ entries back.
         for i in range(n):
+            Pni = Pn[i]
             for j in range(i + 1):
                 for lane in range(nl):
-                    v = P_new[i, j, lane]
+                    v = Pni[j, lane]
                     Pg[i, j, lane] = v if ok[lane] else Pg[i, j, lane]
                     Pg[j, i, lane] = v if ok[lane] else Pg[j, i, lane]
-        for lane in range(nl):
-            if ok[lane] and x_nonzero[lane]:
-                r = r0 + lane
-                for i in range(n):
-                    x[r, i] += dx[i, lane]
+        if n_bad:
+            for e in range(n_qt):
+                i, j = qt_ij[0, e], qt_ij[1, e]
+                for lane in range(nl):
+                    Pg[i, j, lane] = Pg[i, j, lane] if ok[lane] else kept[e, lane]
+        if any_x:
+            for lane in range(nl):
+                if ok[lane] and x_nonzero[lane]:
+                    r = r0 + lane
+                    for i in range(n):
+                        x[r, i] += dx[i, lane]
 
 
 @njit(**_JIT)
 def update(x, P_g, diverged, valid, z_g, H_g, h_idx, R_g, M_g, g_idx, hg_h, hg_g, gate, neg_var_tol,
-           nu_out, S_out, nis_out, applied, gated, ws_nn, ws_mm, ws_c, ws_w):  # fmt: skip
+           nu_out, S_out, nis_out, applied, gated, ws_s, ws_c):  # fmt: skip
     """The correlated-noise update of every valid, not diverged run, in place (the numpy path's formulas).
 
     x (N, n) · P_g (n_groups, n, n, lanes), as in :func:`predict` · diverged (N,) bool (set for runs whose
     S is not PD or whose result would be non-finite or lose a variance; they keep ``x, P``) · valid (N,) bool ·
     packed in the group layout by :func:`pack_result`: z_g (n_groups, m, lanes) · H_g (n_groups, m, nh, lanes): H on
-    the state indices ``h_idx (nh,)`` · R_g (n_groups, m, m, lanes), overwritten (scratch) · M_g (n_groups, ng, m,
-    lanes): M on ``g_idx (ng,)`` · ``hg_h, hg_g``: positions of the indices in both, within h and within g ·
+    the state indices ``h_idx (nh,)`` · R_g (n_groups, m, m, lanes) · M_g (n_groups, ng, m, lanes): M on
+    ``g_idx (ng,)`` · ``hg_h, hg_g``: positions of the indices in both, within h and within g ·
     gate: NIS threshold (inf: none). Outputs: ν (N, m), S (N, m, m), NIS (N,) of
     applied runs (NaN elsewhere), applied (N,), gated (N,).
 
     ``C = PHᵀ + M``, ``S = HPHᵀ + HM + MᵀHᵀ + R`` (symmetrised), ``S = LLᵀ``, ``W = L⁻¹Cᵀ``: ``x += Wᵀ(L⁻¹ν)``,
     ``P −= WᵀW`` (its lower triangle, mirrored: P stays exactly symmetric if it was), NIS = ``|L⁻¹ν|²``.
     A run is gated when S is PD and its NIS exceeds the gate; a NaN NIS is not gated (it fails the screen).
-    Scratch (group size ``lanes``): ws_nn (1, n, n, lanes) · ws_mm (3, m, m, lanes) · ws_c (n, m, lanes) ·
-    ws_w (m, n, lanes).
+
+    Working set: two scratch arrays only, ``ws_s (m, m, lanes)`` (S's lower triangle, then L in place) and
+    ``ws_c (n, m, lanes)`` (C, then Wᵀ in place: row j of Wᵀ needs only C's row j and Wᵀ's earlier columns).
+    HM is added into S as it is formed, and ``WᵀW`` is never stored: its diagonal decides which lanes are applied,
+    then one pass over P's lower triangle forms each entry and writes ``P − WᵀW`` under the lane select. Sums of
+    products take three terms per pass, the first pass assigning (no zeroing passes).
     """
     n_runs, n = x.shape
     m = z_g.shape[1]
     nh, ng, nhg = h_idx.size, g_idx.size, hg_h.size
-    nl = ws_nn.shape[3]
+    nl = ws_c.shape[2]
     if P_g.shape[3] != nl or P_g.shape[0] * nl < n_runs:
         raise ValueError("P_g and the scratch arrays disagree on the group size")
-    X = ws_nn[0]
-    S, HM, Lc = ws_mm[0], ws_mm[1], ws_mm[2]
-    C, W = ws_c, ws_w
-    xc, dx = np.empty((n, nl)), np.empty((n, nl))
+    S, C = ws_s, ws_c  # S: then L (lower triangle, in place) · C: then Wᵀ (in place)
+    xc, dx, x_diag = np.empty((n, nl)), np.empty((n, nl)), np.empty((n, nl))
     nu, w_nu, inv_diag = np.empty((m, nl)), np.empty((m, nl)), np.empty((m, nl))
     live, pd = np.empty(nl, np.bool_), np.empty(nl, np.bool_)
     ok, gate_lane = np.empty(nl, np.bool_), np.empty(nl, np.bool_)
-    src = np.empty(nl, np.intp)
-    nis, dx_total, d = np.empty(nl), np.empty(nl), np.empty(nl)
+    nis, dx_total, d, acc = np.empty(nl), np.empty(nl), np.empty(nl), np.empty(nl)
     gating = gate < np.inf
     for r0 in range(0, n_runs, nl):
-        Pc, Hc, Mc, S0, zc = P_g[r0 // nl], H_g[r0 // nl], M_g[r0 // nl], R_g[r0 // nl], z_g[r0 // nl]
+        Pc, Hc, Mc, Rc, zc = P_g[r0 // nl], H_g[r0 // nl], M_g[r0 // nl], R_g[r0 // nl], z_g[r0 // nl]
         n_live = 0
         for lane in range(nl):
             r = r0 + lane
@@ -271,19 +332,27 @@ def update(x, P_g, diverged, valid, z_g, H_g, h_idx, R_g, M_g, g_idx, hg_h, hg_g
             continue
         # Every lane is computed (lanes never mix; a lane's S that is not PD takes unit pivots, below): dead lanes
         # (invalid or frozen runs, the pad of a short last group, which repeats the last run) are not written back.
+        any_x = False
         for lane in range(nl):
-            src[lane] = min(r0 + lane, n_runs - 1)
-        for i in range(n):
-            for lane in range(nl):
-                xc[i, lane] = x[src[lane], i]
+            r = min(r0 + lane, n_runs - 1)
+            for i in range(n):
+                xc[i, lane] = x[r, i]
+                any_x = any_x or x[r, i] != 0.0
         # C = P[:, h] Hᵀ; S = H C[h, :] + HM + (HM)ᵀ + R (HPHᵀ before M joins C), symmetrised; ν = z − H x[h].
         # (The numpy path forms HPHᵀ in full; P is symmetric, so the two agree to rounding.)
         for i in range(n):
             for s in range(m):
-                for lane in range(nl):
-                    C[i, s, lane] = 0.0
                 k = 0
-                while k + 2 < nh:  # three terms per pass, as in _csr_matmul
+                if nh >= 3:
+                    h1, h2, h3 = h_idx[0], h_idx[1], h_idx[2]
+                    for lane in range(nl):
+                        C[i, s, lane] = (Pc[i, h1, lane] * Hc[s, 0, lane] + Pc[i, h2, lane] * Hc[s, 1, lane]
+                                         + Pc[i, h3, lane] * Hc[s, 2, lane])  # fmt: skip
+                    k = 3
+                else:
+                    for lane in range(nl):
+                        C[i, s, lane] = 0.0
+                while k + 2 < nh:
                     h1, h2, h3 = h_idx[k], h_idx[k + 1], h_idx[k + 2]
                     for lane in range(nl):
                         C[i, s, lane] += (Pc[i, h1, lane] * Hc[s, k, lane] + Pc[i, h2, lane] * Hc[s, k + 1, lane]
@@ -294,10 +363,17 @@ def update(x, P_g, diverged, valid, z_g, H_g, h_idx, R_g, M_g, g_idx, hg_h, hg_g
                         C[i, s, lane] += Pc[i, h_idx[k], lane] * Hc[s, k, lane]
                     k += 1
         for s in range(m):
-            for t in range(s + 1):  # HPHᵀ is symmetric: its lower triangle, mirrored
-                for lane in range(nl):
-                    S[s, t, lane] = 0.0
+            for t in range(s + 1):  # S is symmetric: its lower triangle
                 k = 0
+                if nh >= 3:
+                    h1, h2, h3 = h_idx[0], h_idx[1], h_idx[2]
+                    for lane in range(nl):
+                        S[s, t, lane] = (Hc[s, 0, lane] * C[h1, t, lane] + Hc[s, 1, lane] * C[h2, t, lane]
+                                         + Hc[s, 2, lane] * C[h3, t, lane])  # fmt: skip
+                    k = 3
+                else:
+                    for lane in range(nl):
+                        S[s, t, lane] = 0.0
                 while k + 2 < nh:
                     h1, h2, h3 = h_idx[k], h_idx[k + 1], h_idx[k + 2]
                     for lane in range(nl):
@@ -308,46 +384,49 @@ def update(x, P_g, diverged, valid, z_g, H_g, h_idx, R_g, M_g, g_idx, hg_h, hg_g
                     for lane in range(nl):
                         S[s, t, lane] += Hc[s, k, lane] * C[h_idx[k], t, lane]
                     k += 1
-            for t in range(s):
-                for lane in range(nl):
-                    S[t, s, lane] = S[s, t, lane]
+                q = 0  # + (HM)_st + (HM)_ts, HM = H[:, hg] M[hg, :]
+                while q + 2 < nhg:
+                    a1, a2, a3, b1, b2, b3 = hg_h[q], hg_h[q + 1], hg_h[q + 2], hg_g[q], hg_g[q + 1], hg_g[q + 2]
+                    for lane in range(nl):
+                        S[s, t, lane] += ((Hc[s, a1, lane] * Mc[b1, t, lane] + Hc[s, a2, lane] * Mc[b2, t, lane]
+                                           + Hc[s, a3, lane] * Mc[b3, t, lane])
+                                          + (Hc[t, a1, lane] * Mc[b1, s, lane] + Hc[t, a2, lane] * Mc[b2, s, lane]
+                                             + Hc[t, a3, lane] * Mc[b3, s, lane]))  # fmt: skip
+                    q += 3
+                while q < nhg:
+                    a1, b1 = hg_h[q], hg_g[q]
+                    for lane in range(nl):
+                        S[s, t, lane] += Hc[s, a1, lane] * Mc[b1, t, lane] + Hc[t, a1, lane] * Mc[b1, s, lane]
+                    q += 1
+                for lane in range(nl):  # S = ½ (S₀ + S₀ᵀ), S₀ = HPHᵀ + HM + (HM)ᵀ + R
+                    a = S[s, t, lane]
+                    S[s, t, lane] = ((a + Rc[s, t, lane]) + (a + Rc[t, s, lane])) * 0.5
         for k in range(ng):
             gk = g_idx[k]
             for t in range(m):
                 for lane in range(nl):
                     C[gk, t, lane] += Mc[k, t, lane]
-        if nhg:
-            for s in range(m):
-                for t in range(m):
+        for s in range(m):
+            if any_x:  # x is zero after every reset: ν = z
+                for lane in range(nl):
+                    nu[s, lane] = 0.0
+                for k in range(nh):
+                    hk = h_idx[k]
                     for lane in range(nl):
-                        HM[s, t, lane] = 0.0
-                    for q in range(nhg):
-                        a, b = hg_h[q], hg_g[q]
-                        for lane in range(nl):
-                            HM[s, t, lane] += Hc[s, a, lane] * Mc[b, t, lane]
-            for s in range(m):
-                for t in range(m):
-                    for lane in range(nl):
-                        S[s, t, lane] += HM[s, t, lane] + HM[t, s, lane]
-        for s in range(m):
-            for t in range(m):
+                        nu[s, lane] += Hc[s, k, lane] * xc[hk, lane]
                 for lane in range(nl):
-                    S0[s, t, lane] += S[s, t, lane]  # S0 (R_g's group) held R
-        for s in range(m):
-            for t in range(m):
+                    nu[s, lane] = zc[s, lane] - nu[s, lane]
+            else:
                 for lane in range(nl):
-                    S[s, t, lane] = (S0[s, t, lane] + S0[t, s, lane]) * 0.5
-        for s in range(m):
-            for lane in range(nl):
-                nu[s, lane] = 0.0
-            for k in range(nh):
-                hk = h_idx[k]
-                for lane in range(nl):
-                    nu[s, lane] += Hc[s, k, lane] * xc[hk, lane]
-            for lane in range(nl):
-                nu[s, lane] = zc[s, lane] - nu[s, lane]
-        # Cholesky S = LLᵀ, lane-wise: a pivot that is not > 0 (NaN included) means S is not PD; the lane goes on
-        # with a unit pivot (finite, discarded) so that the others stay vectorised.
+                    nu[s, lane] = zc[s, lane]
+        n_full = min(nl, n_runs - r0)  # lanes that are runs (not pad)
+        for s in range(m):  # S out now (L overwrites it); lanes innermost (strided stores): ~3x faster than runs
+            for t in range(s + 1):  # outermost, as in _pack_grouped
+                for lane in range(n_full):
+                    S_out[r0 + lane, s, t] = S[s, t, lane]
+                    S_out[r0 + lane, t, s] = S[s, t, lane]
+        # Cholesky S = LLᵀ in place, lane-wise: a pivot that is not > 0 (NaN included) means S is not PD; the lane
+        # goes on with a unit pivot (finite, discarded) so that the others stay vectorised.
         for lane in range(nl):
             pd[lane] = live[lane]
         for j in range(m):
@@ -355,22 +434,22 @@ def update(x, P_g, diverged, valid, z_g, H_g, h_idx, R_g, M_g, g_idx, hg_h, hg_g
                 d[lane] = S[j, j, lane]
             for k in range(j):
                 for lane in range(nl):
-                    d[lane] -= Lc[j, k, lane] * Lc[j, k, lane]
+                    d[lane] -= S[j, k, lane] * S[j, k, lane]
             for lane in range(nl):
                 if not d[lane] > 0.0:
                     pd[lane] = False
                     d[lane] = 1.0
-                Lc[j, j, lane] = np.sqrt(d[lane])
-                inv_diag[j, lane] = 1.0 / Lc[j, j, lane]
+                S[j, j, lane] = np.sqrt(d[lane])
+                inv_diag[j, lane] = 1.0 / S[j, j, lane]
             for i in range(j + 1, m):
                 for lane in range(nl):
                     d[lane] = S[i, j, lane]
                 for k in range(j):
                     for lane in range(nl):
-                        d[lane] -= Lc[i, k, lane] * Lc[j, k, lane]
+                        d[lane] -= S[i, k, lane] * S[j, k, lane]
                 for lane in range(nl):
-                    Lc[i, j, lane] = d[lane] * inv_diag[j, lane]
-        # L⁻¹ν, NIS; W = L⁻¹Cᵀ by forward substitution.
+                    S[i, j, lane] = d[lane] * inv_diag[j, lane]
+        # L⁻¹ν, NIS; Wᵀ = C L⁻ᵀ by forward substitution, column s of Wᵀ over C's column s.
         for lane in range(nl):
             nis[lane] = 0.0
         for s in range(m):
@@ -378,44 +457,45 @@ def update(x, P_g, diverged, valid, z_g, H_g, h_idx, R_g, M_g, g_idx, hg_h, hg_g
                 w_nu[s, lane] = nu[s, lane]
             for t in range(s):
                 for lane in range(nl):
-                    w_nu[s, lane] -= Lc[s, t, lane] * w_nu[t, lane]
+                    w_nu[s, lane] -= S[s, t, lane] * w_nu[t, lane]
             for lane in range(nl):
                 w_nu[s, lane] *= inv_diag[s, lane]
                 nis[lane] += w_nu[s, lane] * w_nu[s, lane]
         for s in range(m):
             for j in range(n):
-                for lane in range(nl):
-                    W[s, j, lane] = C[j, s, lane]
-            for t in range(s):
-                for j in range(n):
+                t = 0
+                while t + 2 < s:
                     for lane in range(nl):
-                        W[s, j, lane] -= Lc[s, t, lane] * W[t, j, lane]
-            for j in range(n):
-                for lane in range(nl):
-                    W[s, j, lane] *= inv_diag[s, lane]
-        # X = WᵀW (lower triangle), Kν = Wᵀ(L⁻¹ν).
-        for i in range(n):
-            for j in range(i + 1):
-                for lane in range(nl):
-                    X[i, j, lane] = 0.0
-                s = 0
-                while s + 2 < m:
+                        C[j, s, lane] -= (S[s, t, lane] * C[j, t, lane] + S[s, t + 1, lane] * C[j, t + 1, lane]
+                                          + S[s, t + 2, lane] * C[j, t + 2, lane])  # fmt: skip
+                    t += 3
+                while t < s:
                     for lane in range(nl):
-                        X[i, j, lane] += (W[s, i, lane] * W[s, j, lane] + W[s + 1, i, lane] * W[s + 1, j, lane]
-                                          + W[s + 2, i, lane] * W[s + 2, j, lane])  # fmt: skip
-                    s += 3
-                while s < m:
-                    for lane in range(nl):
-                        X[i, j, lane] += W[s, i, lane] * W[s, j, lane]
-                    s += 1
+                        C[j, s, lane] -= S[s, t, lane] * C[j, t, lane]
+                    t += 1
+                for lane in range(nl):
+                    C[j, s, lane] *= inv_diag[s, lane]
+        # Kν = Wᵀ(L⁻¹ν) and the diagonal of WᵀW (Σ_s W_sj², which holds every entry of W: a non-finite W shows
+        # there), three terms per pass.
         for lane in range(nl):
             dx_total[lane] = 0.0
         for j in range(n):
             for lane in range(nl):
                 dx[j, lane] = 0.0
-            for s in range(m):
+                x_diag[j, lane] = 0.0
+            s = 0
+            while s + 2 < m:
                 for lane in range(nl):
-                    dx[j, lane] += W[s, j, lane] * w_nu[s, lane]
+                    w1, w2, w3 = C[j, s, lane], C[j, s + 1, lane], C[j, s + 2, lane]
+                    dx[j, lane] += w1 * w_nu[s, lane] + w2 * w_nu[s + 1, lane] + w3 * w_nu[s + 2, lane]
+                    x_diag[j, lane] += w1 * w1 + w2 * w2 + w3 * w3
+                s += 3
+            while s < m:
+                for lane in range(nl):
+                    w1 = C[j, s, lane]
+                    dx[j, lane] += w1 * w_nu[s, lane]
+                    x_diag[j, lane] += w1 * w1
+                s += 1
             for lane in range(nl):
                 dx_total[lane] += dx[j, lane]
         # Decide lane-wise, then write back. Not applied: NaN statistics, x and P untouched.
@@ -423,15 +503,16 @@ def update(x, P_g, diverged, valid, z_g, H_g, h_idx, R_g, M_g, g_idx, hg_h, hg_g
             ok[lane] = pd[lane] and np.isfinite(dx_total[lane])
             gate_lane[lane] = pd[lane] and gating and nis[lane] > gate
         for i in range(n):
-            # X_ii = Σ_s W_si² holds every entry of W: a non-finite W shows on X's diagonal.
             for lane in range(nl):
                 var_old = Pc[i, i, lane]
-                var_new = var_old - X[i, i, lane]
+                var_new = var_old - x_diag[i, lane]
                 scale = abs(var_old) + abs(var_new - var_old)
                 if not var_new >= -neg_var_tol * scale:
                     ok[lane] = False
+        n_ok = 0
         for lane in range(nl):
             ok[lane] = ok[lane] and not gate_lane[lane]
+            n_ok += ok[lane]
             if r0 + lane < n_runs:
                 r = r0 + lane
                 applied[r] = ok[lane]
@@ -439,29 +520,45 @@ def update(x, P_g, diverged, valid, z_g, H_g, h_idx, R_g, M_g, g_idx, hg_h, hg_g
                 if live[lane] and not ok[lane] and not gate_lane[lane]:
                     diverged[r] = True  # S not PD, or a non-finite or variance-losing result
                 nis_out[r] = nis[lane] if ok[lane] else np.nan
-        # P −= X as selects over the lanes (vectorised; a lane not applied keeps its P bit for bit).
-        for i in range(n):
-            for j in range(i):
-                for lane in range(nl):
-                    v = X[i, j, lane]
-                    Pc[i, j, lane] = Pc[i, j, lane] - v if ok[lane] else Pc[i, j, lane]
-                    Pc[j, i, lane] = Pc[j, i, lane] - v if ok[lane] else Pc[j, i, lane]
-            for lane in range(nl):
-                Pc[i, i, lane] = Pc[i, i, lane] - X[i, i, lane] if ok[lane] else Pc[i, i, lane]
-        for lane in range(nl):  # runs outermost: each run's x, ν, S are contiguous
-            r = r0 + lane
-            if r >= n_runs:
-                break
-            if not ok[lane]:
-                nu_out[r, :] = np.nan
-                S_out[r, :, :] = np.nan
-                continue
+        # P −= WᵀW, entry by entry of the lower triangle (mirrored), as selects over the lanes (vectorised; a lane
+        # not applied keeps its P bit for bit).
+        if n_ok:
             for i in range(n):
-                x[r, i] += dx[i, lane]
-            for s in range(m):
-                nu_out[r, s] = nu[s, lane]
-                for t in range(m):
-                    S_out[r, s, t] = S[s, t, lane]
+                for j in range(i):
+                    s = 0
+                    if m >= 3:
+                        for lane in range(nl):
+                            acc[lane] = (C[i, 0, lane] * C[j, 0, lane] + C[i, 1, lane] * C[j, 1, lane]
+                                         + C[i, 2, lane] * C[j, 2, lane])  # fmt: skip
+                        s = 3
+                    else:
+                        for lane in range(nl):
+                            acc[lane] = 0.0
+                    while s + 2 < m:
+                        for lane in range(nl):
+                            acc[lane] += (C[i, s, lane] * C[j, s, lane] + C[i, s + 1, lane] * C[j, s + 1, lane]
+                                          + C[i, s + 2, lane] * C[j, s + 2, lane])  # fmt: skip
+                        s += 3
+                    while s < m:
+                        for lane in range(nl):
+                            acc[lane] += C[i, s, lane] * C[j, s, lane]
+                        s += 1
+                    for lane in range(nl):
+                        v = acc[lane]
+                        Pc[i, j, lane] = Pc[i, j, lane] - v if ok[lane] else Pc[i, j, lane]
+                        Pc[j, i, lane] = Pc[j, i, lane] - v if ok[lane] else Pc[j, i, lane]
+                for lane in range(nl):
+                    Pc[i, i, lane] = Pc[i, i, lane] - x_diag[i, lane] if ok[lane] else Pc[i, i, lane]
+        for i in range(n):  # lanes innermost, as selects (a lane not applied keeps its x)
+            for lane in range(n_full):
+                x[r0 + lane, i] = x[r0 + lane, i] + dx[i, lane] if ok[lane] else x[r0 + lane, i]
+        for s in range(m):
+            for lane in range(n_full):
+                nu_out[r0 + lane, s] = nu[s, lane] if ok[lane] else np.nan
+        if n_ok < n_full:
+            for lane in range(n_full):
+                if not ok[lane]:
+                    S_out[r0 + lane, :, :] = np.nan
 
 
 @njit(**_JIT)
@@ -503,6 +600,8 @@ def _pack_block(pack, start, n_rows, n_cols, n_runs, block, psd):
                 e = start + i * n_cols + j
                 for r in range(n_runs):
                     pack[e, r] = block[r, i, j]
+                for r in range(n_runs, pack.shape[1]):  # the pad (of a short last group) repeats the last run
+                    pack[e, r] = block[n_runs - 1, i, j]
     elif block.ndim == 2:
         if psd:
             if block.shape[0] != n_runs or block.shape[1] != n_rows:
@@ -510,6 +609,8 @@ def _pack_block(pack, start, n_rows, n_cols, n_runs, block, psd):
             for i in range(n_rows):
                 for r in range(n_runs):
                     pack[start + i, r] = block[r, i]
+                for r in range(n_runs, pack.shape[1]):
+                    pack[start + i, r] = block[n_runs - 1, i]
         else:
             if block.shape[0] != n_rows or block.shape[1] != n_cols:
                 raise ValueError("an error-model block has the wrong shape")
@@ -559,9 +660,12 @@ def pack_result(z, z_g, H_g, h_slots, H_blocks, M_g, g_slots, M_blocks, R, R_g):
     if z_g.shape[1] != m or n_groups * nl < n_runs:
         raise ValueError("an aiding result's z does not fit the filter")
     for g in range(n_groups):
+        n_full = min(nl, n_runs - g * nl)
         for s in range(m):
-            for lane in range(nl):
-                z_g[g, s, lane] = z[min(g * nl + lane, n_runs - 1), s]
+            for lane in range(n_full):
+                z_g[g, s, lane] = z[g * nl + lane, s]
+            for lane in range(n_full, nl):
+                z_g[g, s, lane] = z[n_runs - 1, s]
     k = 0
     for block in literal_unroll(H_blocks):
         start, size = h_slots[k, 0], h_slots[k, 1]
@@ -588,11 +692,15 @@ def _pack_grouped(out_g, row0, col0, block, n_runs):
     n_groups, nl = out_g.shape[0], out_g.shape[3]
     n_rows, n_cols = block.shape[-2], block.shape[-1]
     if block.ndim == 3:
-        for r in range(n_groups * nl):  # runs outermost: contiguous reads, the writes of a run hit few cache lines
-            src, g, lane = min(r, n_runs - 1), r // nl, r % nl
+        # Lanes innermost (strided reads, contiguous writes): 3x faster than runs outermost for (N, 9, 3) blocks.
+        for g in range(n_groups):
+            n_full = min(nl, n_runs - g * nl)
             for i in range(n_rows):
                 for j in range(n_cols):
-                    out_g[g, row0 + i, col0 + j, lane] = block[src, i, j]
+                    for lane in range(n_full):
+                        out_g[g, row0 + i, col0 + j, lane] = block[g * nl + lane, i, j]
+                    for lane in range(n_full, nl):
+                        out_g[g, row0 + i, col0 + j, lane] = block[n_runs - 1, i, j]
     else:
         for g in range(n_groups):
             for i in range(n_rows):

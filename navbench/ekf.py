@@ -35,12 +35,13 @@ Update. ``S = LLᵀ`` by LAPACK's batched Cholesky; with ``W = L⁻¹(PHᵀ + M)
 Backends. ``ErrorStateEKF(..., backend="numba")`` (the default when numba imports) runs predict and update as two
 compiled kernels (:mod:`navbench._ekf_kernels`) that work through the runs in groups of up to 100, runs-last inside
 a group so that every operation is one SIMD loop over runs, on element-level sparsity patterns worked out once per
-block structure. P is kept in that layout between steps, ``(n_groups, n, n, lanes)``: :attr:`ErrorStateEKF.P` is
-a runs-first copy made when read (cached until the next predict or update) and copied back in before the next one
-once read or assigned, so writes into it still take effect. ``backend="numpy"`` is the reference path described
-above, which the tests hold the kernels to (1e-12 relative). Both share the plans, the screens and the divergence
-rules; the periodic Cholesky test of P is numpy in both. ``benchmarks/ekf.md`` has the timings and the kernels'
-compile (first call) cost.
+block structure (sparse matrices stored compactly on their patterns; the packs and scratch of all of a filter's
+kernel calls share one buffer, :class:`_KernelArena`). P is kept in that layout between steps,
+``(n_groups, n, n, lanes)``: :attr:`ErrorStateEKF.P` is a runs-first copy made when read (cached until the next
+predict or update) and copied back in before the next one once read or assigned, so writes into it still take
+effect. ``backend="numpy"`` is the reference path described above, which the tests hold the kernels to (1e-12
+relative). Both share the plans, the screens and the divergence rules; the periodic Cholesky test of P is numpy in
+both. ``benchmarks/ekf.md`` has the timings and the kernels' compile (first call) cost.
 
 Divergence. A run whose ``x`` or ``P`` would become non-finite or lose a variance (checked on every predict and
 update before anything is written, cheap), whose innovation covariance ``S`` is not positive definite, or whose
@@ -498,10 +499,36 @@ class _PredictPlan:
         return D, np.einsum("nij,nj->ni", psi, x[:, c])
 
 
+class _KernelArena:
+    """One scratch buffer for all of a filter's kernel calls (numba backend). Everything a kernel call reads or
+    writes besides ``x, P`` and the caller's arrays (the runs-last packs of the model or aiding result, and the
+    kernel's scratch) is rewritten by that call before it is read, so the predict's and every update's arrays can
+    be views of the same memory: the step's working set is then ``P`` plus the larger of the two, not their sum
+    (N = 100, 18 states, 9 rows: P 0.26 MB + 0.70 MB instead of + 0.70 + 0.42 MB, next to the caller's 0.29 MB).
+
+    ``views(shapes)``: consecutive C-contiguous views from offset 0; the buffer grows when a call needs more, which
+    bumps ``generation`` (callers cache their views per generation)."""
+
+    def __init__(self):
+        self.buf = np.zeros(0)
+        self.generation = 0
+
+    def views(self, shapes) -> tuple[np.ndarray, ...]:
+        sizes = [int(np.prod(s)) for s in shapes]
+        if sum(sizes) > self.buf.size:
+            self.buf = np.zeros(sum(sizes))
+            self.generation += 1
+        out, start = [], 0
+        for shape, size in zip(shapes, sizes):
+            out.append(self.buf[start:start + size].reshape(shape))
+            start += size
+        return tuple(out)
+
+
 class _UpdatePlan:
     """Index bookkeeping and scratch space of one aiding structure: Jacobian columns h, cross-covariance rows g."""
 
-    def __init__(self, layout: ErrorLayout, H_keys, M_keys):
+    def __init__(self, layout: ErrorLayout, H_keys, M_keys, arena: _KernelArena | None = None):
         sl, _ = _block_slices(layout)
         self.h = _block_range(sl, H_keys)
         self.g = _block_range(sl, M_keys)
@@ -512,7 +539,8 @@ class _UpdatePlan:
         self.ws = _Workspace()
         # For the numba packer: the block names in order, and (start, size) of each within h, g.
         self._h_keys, self._g_keys = tuple(H_keys), tuple(M_keys)
-        self._kernel_buffers: dict[tuple, tuple] = {}  # per (P_g shape, m): the packs and the kernel's scratch
+        self._arena = arena  # numba backend: the packs and the kernel's scratch, views cached per (shape, generation)
+        self._kernel_buffers: dict[tuple, tuple] = {}
         self._h_pack, self._g_pack = (np.array([(sl.start, sl.stop - sl.start) for _, sl in slots], np.intp)
                                       .reshape(-1, 2) for slots in (self.h_slots, self.g_slots))  # fmt: skip
 
@@ -555,22 +583,22 @@ class _UpdatePlan:
         if n_runs != len(x):  # the kernel does not check bounds
             raise ValueError(f"aiding result of {n_runs} runs for a filter of {len(x)}")
         valid = _c_array(result.valid, np.bool_, 1, (n_runs,))
-        buffers = self._kernel_buffers.get((P_g.shape, m))
+        key = (P_g.shape, m, self._arena.generation)
+        buffers = self._kernel_buffers.get(key)
         if buffers is None:
             n, n_groups, lanes = P_g.shape[1], P_g.shape[0], P_g.shape[3]
             nh, ng = self.h.size, self.g.size
-            buffers = self._kernel_buffers[P_g.shape, m] = (
-                np.zeros((n_groups, m, lanes)), np.zeros((n_groups, m, nh, lanes)),
-                np.zeros((n_groups, m, m, lanes)), np.zeros((n_groups, ng, m, lanes)),
-                (np.zeros((1, n, n, lanes)), np.zeros((3, m, m, lanes)), np.zeros((n, m, lanes)),
-                 np.zeros((m, n, lanes))),
-            )  # fmt: skip
+            self._kernel_buffers.clear()
+            shapes = [(n_groups, m, lanes), (n_groups, m, nh, lanes), (n_groups, m, m, lanes),
+                      (n_groups, ng, m, lanes), (m, m, lanes), (n, m, lanes)]  # fmt: skip
+            views = self._arena.views(shapes)
+            buffers = self._kernel_buffers[P_g.shape, m, self._arena.generation] = (*views[:4], views[4:])
         z_g, H_g, R_g, M_g, scratch = buffers
         # An empty tuple cannot be iterated in numba: no cross-covariance packs one empty (0, m) block.
-        H_blocks = tuple(_f64(result.H[name]) for name in self._h_keys)
-        M_blocks = tuple(_f64(result.cross_cov[name]) for name in self._g_keys) or (np.zeros((0, m)),)
+        H_blocks = tuple(_f64(result.H[name], n_runs) for name in self._h_keys)
+        M_blocks = tuple(_f64(result.cross_cov[name], n_runs) for name in self._g_keys) or (np.zeros((0, m)),)
         _kernels().pack_result(z, z_g, H_g, self._h_pack, H_blocks, M_g, self._g_pack if self.g.size else _EMPTY_SLOT2,
-                               M_blocks, _f64(result.R), R_g)  # fmt: skip
+                               M_blocks, _f64(result.R, n_runs), R_g)  # fmt: skip
         nu, S, nis = np.empty((n_runs, m)), np.empty((n_runs, m, m)), np.empty(n_runs)
         applied, gated = np.empty(n_runs, bool), np.empty(n_runs, bool)
         args = (x, P_g, diverged, valid, z_g, H_g, self.h.idx, R_g, M_g, self.g.idx, self.hg_in_h.idx,
@@ -602,10 +630,16 @@ _EMPTY_BLOCK, _EMPTY_PSD = np.zeros((0, 0)), np.zeros(0)  # no entries: stand-in
 _EMPTY_SLOT, _EMPTY_SLOT2 = np.zeros((1, 3), np.intp), np.zeros((1, 2), np.intp)
 
 
-def _f64(arr) -> np.ndarray:
-    """``arr`` as a C-contiguous float64 array (itself when it is one): few compiled packer signatures."""
+def _f64(arr, n_runs: int = -1) -> np.ndarray:
+    """``arr`` as a C-contiguous float64 array (itself when it is one): few compiled packer signatures. A block of
+    ``n_runs`` broadcast over the runs (``np.broadcast_to(R, (N, m, m))``, stride 0 on the run axis) is handed over
+    unbatched, ``(r, c)``: the packers then fill the lanes from one copy instead of copying N."""
     if type(arr) is np.ndarray and arr.dtype is _F64 and arr.flags.c_contiguous:  # `is`: 2x faster than ==
         return arr
+    if type(arr) is np.ndarray and arr.ndim == 3 and arr.strides[0] == 0 and arr.shape[0] == n_runs:
+        arr = arr[0]
+        if arr.dtype is _F64 and arr.flags.c_contiguous:
+            return arr
     return np.array(arr, float)
 
 
@@ -617,16 +651,44 @@ def _csr(pattern: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return ptr, cols.astype(np.intp)
 
 
+def _positions(pattern: np.ndarray) -> np.ndarray:
+    """``(r, c)`` int array: the entry's index in the CSR (row-major) order of a boolean pattern, −1 off it."""
+    out = np.full(pattern.shape, -1, np.intp)
+    out[pattern] = np.arange(int(pattern.sum()))
+    return out
+
+
+def _pair_program(out, starts, pos_x, pos_y, pos_add, zero: int) -> np.ndarray:
+    """The index program of ``out = scale · X Y + Add`` on compact storage
+    (:func:`navbench._ekf_kernels._pair_product`): for every entry ``(i, j)`` of the pattern ``out`` (CSR order),
+    the pairs ``(X_ik, Y_kj)`` of structurally non-zero factors, padded with the zero row to a multiple of three,
+    and Add's entry at ``(i, j)`` (the zero row where none). ``starts``: the first rows of out, X, Y, Add in the
+    scratch; ``pos_*``: entry positions within their matrices (:func:`_positions`, −1 off the pattern; ``pos_add``
+    None: no add term); ``zero``: the zero row (absolute). Layout:
+    ``[n_out, o0, x0, y0, a0, ptr (n_out + 1), ia, ib, iadd (n_out)]``, ``ia, ib, iadd`` relative to their starts."""
+    _, x0, y0, a0 = starts
+    ptr, ia, ib, iadd = [0], [], [], []
+    for i, j in zip(*np.nonzero(out)):
+        ks = np.flatnonzero((pos_x[i] >= 0) & (pos_y[:, j] >= 0))
+        n_pad = -len(ks) % 3 or (3 if len(ks) == 0 else 0)
+        ia.extend(pos_x[i, ks].tolist() + [zero - x0] * n_pad)
+        ib.extend(pos_y[ks, j].tolist() + [zero - y0] * n_pad)
+        ptr.append(len(ia))
+        iadd.append(zero - a0 if pos_add is None or pos_add[i, j] < 0 else int(pos_add[i, j]))
+    return np.array([len(iadd), *starts, *ptr, *ia, *ib, *iadd], np.intp)
+
 class _KernelPredictPlan:
     """The numba backend's predict: F, G, psd blocks packed runs-last, plus the element-level patterns.
 
-    Packing is one compiled copy per block (unbatched blocks broadcast); the kernel scatters the packs into
-    ``A = F dt`` and ``Gh = G sqrt(psd dt/3)`` and walks the CSR patterns of A, Ψ = Φ − I (A's plus the fill-in of
-    A², A³, worked out here once) and Gh, and the non-zero column range of every row it reads, so that zero blocks
-    cost nothing.
+    Packing is one compiled call for all blocks (unbatched blocks broadcast). Worked out here once per structure:
+    the patterns of A = F dt, T = A + A²/3, Ψ = Φ − I (A's plus the fill-in of A², A³), Gh, Qt = Gh Ghᵀ and
+    B = Qt + ½ A Qt; where each lives in the kernel's compact scratch (``c_off``, regions shared by matrices that are
+    never live together); the index programs of the four sparse-sparse products (:func:`_pair_program`); Ψ's CSR
+    for the two dense products; and Qt's entries, where the kernel forms P̃ = P + Qt in place. Zero blocks cost
+    nothing. See :func:`navbench._ekf_kernels.predict`.
     """
 
-    def __init__(self, layout: ErrorLayout, model: ErrorModel):
+    def __init__(self, layout: ErrorLayout, model: ErrorModel, arena: _KernelArena):
         slices, n = _block_slices(layout)
         noise, n_noise = {}, 0
         for name, value in model.psd.items():
@@ -646,6 +708,7 @@ class _KernelPredictPlan:
         self._f_slots, self._g_slots = (np.array([(off, nr, nc) for _, off, nr, nc in slots], np.intp).reshape(-1, 3)
                                         for slots in (self.f_slots, self.g_slots))  # fmt: skip
         self._psd_slots = np.array([(sl.start, sl.stop - sl.start, 1) for _, sl in self.psd_slots], np.intp)
+        # Element-level patterns and the compact (CSR-ordered) storage of every sparse matrix the kernel forms.
         a = np.zeros((n, n), bool)
         a[self.f_row, self.f_col] = True
         t = a | (a.astype(int) @ a.astype(int) > 0)
@@ -653,13 +716,29 @@ class _KernelPredictPlan:
         gh = np.zeros((n, n_noise), bool)
         gh[self.g_row, self.g_col] = True
         qt = gh.astype(int) @ gh.T.astype(int) > 0
-        spans = np.zeros((5, 2, max(n, n_noise)), np.intp)  # [lo, hi) of the non-zero columns of each row
-        for s, pat in enumerate((a, t, gh.T, qt, np.ones((n, n), bool))):
-            rows = np.flatnonzero(pat.any(axis=1))  # empty rows keep [0, 0)
-            spans[s, 0, rows] = pat[rows].argmax(axis=1)
-            spans[s, 1, rows] = pat.shape[1] - pat[rows, ::-1].argmax(axis=1)
-        self.patterns = (*_csr(a), *_csr(psi), *_csr(gh), spans)
-        self._packs: dict[int, tuple] = {}
+        b = qt | (a.astype(int) @ qt.astype(int) > 0)
+        # Compact regions of the kernel's scratch: A · T, then B (T is dead once Ψ is formed) · Ψ · Gh, then the kept
+        # entries of P on Qt's pattern (Gh is dead once Qt is formed) · Qt · P's old diagonal · a row of zeros.
+        pats = {"a": a, "t": t, "psi": psi, "gh": gh, "qt": qt, "b": b}
+        nnz = {name: int(pat.sum()) for name, pat in pats.items()}
+        sizes = [nnz["a"], max(nnz["t"], nnz["b"]), nnz["psi"], max(nnz["gh"], nnz["qt"]), nnz["qt"], n, 1]
+        self.c_off = np.r_[0, np.cumsum(sizes)].astype(np.intp)
+        start = dict(zip(("a", "tb", "psi", "gk", "qt", "var", "zero"), self.c_off.tolist()))
+        pos = {name: _positions(pat) for name, pat in pats.items()}
+        self.f_pos, self.g_pos = pos["a"][self.f_row, self.f_col], pos["gh"][self.g_row, self.g_col]
+        zero = start["zero"]
+        s_a, s_tb, s_qt = start["a"], start["tb"], start["qt"]
+        self.progs = (
+            _pair_program(t, (s_tb, s_a, s_a, s_a), pos["a"], pos["a"], pos["a"], zero),  # T = A + A²/3
+            _pair_program(psi, (start["psi"], s_a, s_tb, s_a), pos["a"], pos["t"], pos["a"], zero),  # Ψ = A + ½AT
+            _pair_program(qt, (s_qt, start["gk"], start["gk"], s_qt), pos["gh"], pos["gh"].T, None, zero),  # GhGhᵀ
+            _pair_program(b, (s_tb, s_a, s_qt, s_qt), pos["a"], pos["qt"], pos["qt"], zero),  # B = Qt + ½ A Qt
+        )
+        psi_ptr, psi_idx = _csr(psi)
+        qt_ij = np.array(np.nonzero(qt), np.intp).reshape(2, -1)
+        self.patterns = (psi_ptr, psi_idx, qt_ij, pos["b"], self.c_off)
+        self._arena = arena
+        self._packs: dict[tuple, tuple] = {}
 
     @staticmethod
     def _pack(blocks, row_slices, col_slices):
@@ -676,18 +755,18 @@ class _KernelPredictPlan:
         return slots, tuple(np.asarray(v, np.intp) for v in maps), offset
 
     def _buffers(self, n_runs: int):
-        """Runs-last pack arrays ``(entries, N_pad)`` (N_pad: whole groups of runs, zero padding) and the kernel's
-        scratch, built once per run count."""
-        packs = self._packs.get(n_runs)
+        """Runs-last pack arrays ``(entries, N_pad)`` (N_pad: whole groups of runs; pack_model fills the pad) and the
+        kernel's scratch, views into the filter's arena (cached per run count and arena generation)."""
+        key = (n_runs, self._arena.generation)
+        packs = self._packs.get(key)
         if packs is None:
             n, lanes = self.n, _lanes(n_runs)
             n_pad = -(-n_runs // lanes) * lanes
-            f_pack, g_pack = np.zeros((self.f_size, n_pad)), np.zeros((self.g_size, n_pad))
-            psd_pack = np.zeros((self.n_noise, n_pad))
-            # Kernel scratch, zeroed once: A's and Gh's entries off the pattern are never written.
-            scratch = (np.zeros((7, n, n, lanes)), np.zeros((n, self.n_noise, lanes)),
-                       np.zeros((self.n_noise, n, lanes)))  # fmt: skip
-            packs = self._packs[n_runs] = (f_pack, g_pack, psd_pack, scratch)
+            self._packs.clear()
+            # Kernel scratch: the new P's lower triangle and one row of Y (dense), the sparse matrices compact.
+            views = self._arena.views([(self.f_size, n_pad), (self.g_size, n_pad), (self.n_noise, n_pad),
+                                       (n + 1, n, lanes), (int(self.c_off[-1]), lanes)])  # fmt: skip
+            packs = self._packs[n_runs, self._arena.generation] = (*views[:3], views[3:])
         return packs
 
     def _raise_shape(self, model: ErrorModel, n_runs: int) -> None:
@@ -703,7 +782,7 @@ class _KernelPredictPlan:
         """The blocks packed runs-last; the arguments of the predict kernel (:func:`navbench._ekf_kernels.predict`)."""
         f_pack, g_pack, psd_pack, scratch = self._buffers(x.shape[0])
         # An empty tuple cannot be iterated in numba: a model without F (G, psd) blocks packs one empty block.
-        blocks = [tuple(_f64(d[k]) for k in keys) or (empty,) for d, keys, empty in
+        blocks = [tuple(_f64(d[k], len(x)) for k in keys) or (empty,) for d, keys, empty in
                   ((model.F, self._f_keys, _EMPTY_BLOCK), (model.G, self._g_keys, _EMPTY_BLOCK),
                    (model.psd, self._psd_keys, _EMPTY_PSD))]  # fmt: skip
         slots = [s if len(s) else _EMPTY_SLOT for s in (self._f_slots, self._g_slots, self._psd_slots)]
@@ -713,8 +792,9 @@ class _KernelPredictPlan:
         except ValueError:
             self._raise_shape(model, len(x))
             raise
-        return (x, P_g, diverged, f_pack, self.f_row, self.f_col, self.f_src, g_pack, self.g_row, self.g_col,
-                self.g_src, psd_pack, *self.patterns, float(dt), NEG_VAR_TOL, *scratch)  # fmt: skip
+        psi_ptr, psi_idx, qt_ij, b_map, c_off = self.patterns
+        return (x, P_g, diverged, f_pack, self.f_pos, g_pack, self.g_pos, self.g_col, psd_pack, *self.progs,
+                psi_ptr, psi_idx, qt_ij, b_map, c_off, float(dt), NEG_VAR_TOL, *scratch)  # fmt: skip
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -729,8 +809,8 @@ DEFAULT_BACKEND: str | None = None
 #: Relative cost per lane of a group of ``lanes`` runs, ``1 + LANE_OVERHEAD / lanes`` (fitted to the measurements
 #: in ``benchmarks/ekf.md``): short lane loops pay their loop and alias-check overhead on fewer runs.
 LANE_OVERHEAD = 12.0
-#: Largest group: the predict's scratch, 7 (n, n, lanes) arrays plus the group's P, should stay in L2 (2.1 MB at
-#: n = 18, 100 lanes, measured no slower than 48 lanes at N = 1000, and faster at N = 100: no padding).
+#: Largest group. With the compact predict the scratch of a 100-lane group is ~0.6 MB (n = 18); 52 and 200 lanes
+#: were measured no faster at N = 100 and N = 1000 (``benchmarks/ekf.md``), and 100 leaves N = 100 unpadded.
 MAX_LANES = 100
 
 
@@ -830,6 +910,7 @@ class ErrorStateEKF:
         # and update read and write it in place; ``.P`` copies it out when read (cached until the next predict or
         # update) and a read or assigned ``.P`` (which the caller may write) is copied back in before the next one.
         self._P_g: np.ndarray | None = None
+        self._arena = _KernelArena()  # numba: the kernels' packs and scratch, shared by predict and update
         self._P_fresh, self._P_dirty = True, False
         if self._kernels is not None:
             lanes = _lanes(n_runs)
@@ -903,7 +984,7 @@ class ErrorStateEKF:
         key = (tuple(model.F), tuple(model.G), tuple(model.psd))
         plan = self._predict_plans.get(key)
         if plan is None:
-            plan = self._predict_plans[key] = _KernelPredictPlan(self.layout, model)
+            plan = self._predict_plans[key] = _KernelPredictPlan(self.layout, model, self._arena)
         self._own_arrays()
         return plan.kernel_args(self.x, self._kernel_P(), self.diverged, model, dt)
 
@@ -911,7 +992,7 @@ class ErrorStateEKF:
         key = (tuple(result.H), tuple(result.cross_cov))
         plan = self._update_plans.get(key)
         if plan is None:
-            plan = self._update_plans[key] = _UpdatePlan(self.layout, *key)
+            plan = self._update_plans[key] = _UpdatePlan(self.layout, *key, arena=self._arena)
         self._own_arrays()
         return plan.kernel_args(self.x, self._kernel_P(), self.diverged, result)
 

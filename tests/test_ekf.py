@@ -731,3 +731,38 @@ def test_numba_backend_rejects_wrongly_shaped_aiding_blocks():
         ekf.update(AidingResult(z=result.z, H=result.H, R=result.R[:, :8, :8], valid=result.valid,
                                 cross_cov=result.cross_cov))
     assert not ekf.diverged.any()
+
+
+@needs_numba
+def test_numba_broadcast_blocks_match_their_copies():
+    """A block broadcast over the runs (stride 0: how the USBL and magnetometer sources hand over R, and some H) is
+    packed from one copy. Oracle: the same values materialised per run; the packed numbers are the same, so x, P
+    and the statistics must agree bit for bit. A broadcast of the wrong run count is still refused."""
+    n_runs = 37  # two groups of lanes, the second short (pad lanes)
+    model, res = ins_model(n_runs), aiding_result(n_runs, 9, seed=3)
+
+    def spread(block, copy):
+        out = np.broadcast_to(block[0], block.shape)
+        return out.copy() if copy else out
+
+    out = []
+    for copy in (False, True):
+        F = {**model.F, ("omega", "att"): spread(model.F["omega", "att"], copy)}
+        mdl = ErrorModel(F, model.G, model.psd)
+        result = AidingResult(z=res.z, H={**res.H, "att": spread(res.H["att"], copy)}, R=spread(res.R, copy),
+                              valid=res.valid, cross_cov={**res.cross_cov, "vel": spread(res.cross_cov["vel"], copy)})
+        ekf = ErrorStateEKF(LAYOUT18, ins_P0(n_runs), backend="numba")
+        hist = []
+        for _ in range(3):
+            ekf.predict(mdl, DT)
+            stats = ekf.update(result)
+            hist.append((np.concatenate(list(ekf.reset().values()), axis=1), ekf.P.copy(), stats.nis, stats.S))
+        out.append(hist)
+    for got, want in zip(*out):
+        for a, b in zip(got, want):
+            assert np.array_equal(a, b)
+    assert ekf_module._f64(spread(res.R, False), n_runs).shape == (9, 9)  # the broadcast did take the one-copy path
+    wrong = AidingResult(z=res.z, H=res.H, R=np.broadcast_to(res.R[0], (n_runs + 1, 9, 9)), valid=res.valid,
+                         cross_cov=res.cross_cov)
+    with pytest.raises(ValueError, match="shape"):
+        ekf.update(wrong)
