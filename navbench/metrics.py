@@ -107,11 +107,15 @@ def run_summary(ds, outages_s: list[list[float]], settle_s: float = 30.0):
         )
     for k, name in enumerate(("roll", "pitch", "yaw")):
         table[f"{name}_rms_deg"] = run_rms(euler[:, :, k], time_s, settle_s) * RAD_TO_DEG
-    nees = ds["nees"].values[:, time_mask(time_s, settle_s)].astype(float)
-    with np.errstate(invalid="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rows: diverged at once, or no sample after settle
-        table["nees_mean"] = np.nanmean(nees, axis=1) if nees.shape[1] else np.full(nees.shape[0], np.nan)
-    dof = float(ds.attrs["nees_dof"])
+    n_runs = pos_err.shape[0]
+    if "nees" in ds:
+        nees = ds["nees"].values[:, time_mask(time_s, settle_s)].astype(float)
+        with np.errstate(invalid="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rows: diverged at once, no sample after settle
+            table["nees_mean"] = np.nanmean(nees, axis=1) if nees.shape[1] else np.full(n_runs, np.nan)
+    else:  # a dataset from before the NEES was recorded: no lost flag can be computed (NaN > x is False)
+        table["nees_mean"] = np.full(n_runs, np.nan)
+    dof = float(ds.attrs.get("nees_dof", np.nan))
     table["lost"] = ~table["diverged"] & (table["nees_mean"] > LOST_NEES_FACTOR * dof)
     return pd.DataFrame(table)
 

@@ -277,9 +277,16 @@ def summarize_cell(ds, settle_s: float, outages_s: Sequence[Sequence[float]],
 
 # -- tables ----------------------------------------------------------------------------------------------------------
 
+#: The sensor whose outages the drift metrics and the shading follow (the paper's USBL outages), when it is there.
+OUTAGE_SENSOR = "usbl"
+
+
 def _outages(scenario: Mapping[str, Any]) -> list[list[float]]:
-    """The outage windows ``[[t0, t1], ...]`` (s) of a resolved scenario's first sensor that has any."""
-    for params in scenario.get("sensors", {}).values():
+    """The outage windows ``[[t0, t1], ...]`` (s) of a resolved scenario: the USBL's (:data:`OUTAGE_SENSOR`), else
+    those of the first sensor that has any (a scenario without a USBL)."""
+    sensors = scenario.get("sensors", {})
+    candidates = [sensors[OUTAGE_SENSOR]] if OUTAGE_SENSOR in sensors else list(sensors.values())
+    for params in candidates:
         if params.get("outages_s"):
             return [list(map(float, w)) for w in params["outages_s"]]
     return []
@@ -950,9 +957,10 @@ def build_report(results_dir: str | Path, out_dir: str | Path | None = None, *, 
                 figures[f"sweep:{axis.name}:{column}"] = rf.plot_sweep(
                     rows, axis, fig_dir / f"sweep_{axis.name}_{_short(column)}.png", strategy_colors, baseline,
                     PROBABILITY)
-        figures[f"sweep:{axis.name}:time"] = rf.plot_sweep_time(
-            list(summaries.values()), {cid: manifest["cells"][cid] for cid in summaries}, axis,
-            fig_dir / f"sweep_{axis.name}_time.png", windows, baseline)
+        entries = {cid: manifest["cells"][cid] for cid in summaries}
+        if any(axis.name in entries[cid].get("params", {}) for cid in summaries):  # none complete yet: no figure
+            figures[f"sweep:{axis.name}:time"] = rf.plot_sweep_time(
+                list(summaries.values()), entries, axis, fig_dir / f"sweep_{axis.name}_time.png", windows, baseline)
 
     files = []
     tables = [("headline", headline), ("paired", paired), ("cells", cells), ("consistency", consistency),

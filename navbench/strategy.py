@@ -16,6 +16,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from navbench.config import check_factory_table
 from navbench.errors import ConfigError
 
 
@@ -77,9 +78,13 @@ def strategy_from_mapping(strategy_id: str, data: Mapping[str, Any], registry=No
     if len(set(ids)) != len(ids):
         raise ConfigError(f"{path}.aiding = {ids!r}: an aiding source may appear only once")
     if registry is not None:
-        registry.get("propagator", propagator.id)
-        for spec in aiding:
-            registry.get("aiding", spec.id)
+        # Parameter names and types against each factory's signature, now rather than deep inside a worker; the
+        # components check their own ranges when they are built.
+        factory = registry.get("propagator", propagator.id).obj
+        check_factory_table(f"{path}.propagator", propagator.params, factory)
+        for i, spec in enumerate(aiding):
+            factory = registry.get("aiding", spec.id).obj
+            check_factory_table(f"{path}.aiding[{i}]", spec.params, factory)
     return Strategy(strategy_id, description, propagator, aiding)
 
 

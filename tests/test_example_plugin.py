@@ -32,8 +32,8 @@ from navbench.results import open_cell
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "navbench-depth"
 GUIDE = ROOT / "docs" / "authoring.md"
-DEPTH_COMPONENTS = {("sensor", "depth"), ("aiding", "depth"), ("strategy", "unaided+depth"),
-                    ("strategy", "vd-l1+depth")}
+DEPTH_COMPONENTS = {("sensor", "depth"), ("aiding", "depth"), ("aiding", "depth_bias"), ("strategy", "unaided+depth"),
+                    ("strategy", "vd-l1+depth"), ("strategy", "unaided+depth_bias")}
 #: Environment variables that would change which plugins or modules the fresh environment sees.
 _ISOLATE = ("PYTHONPATH", "PYTHONHOME", "NAVBENCH_DISABLE_PLUGIN_AUTOLOAD", "NAVBENCH_BLOCK_PLUGINS", "VIRTUAL_ENV")
 
@@ -97,7 +97,7 @@ def test_plugins_lists_the_depth_components(fresh_env):
     out = fresh_env.run("-m", "navbench.cli", "plugins", "--json")
     assert out.returncode == 0, out.stderr
     rows = {(r["kind"], r["id"]): r for r in json.loads(out.stdout)}
-    assert DEPTH_COMPONENTS <= set(rows)
+    assert {key for key, r in rows.items() if r["distribution"] == "navbench-depth"} == DEPTH_COMPONENTS
     for key in DEPTH_COMPONENTS:
         assert (rows[key]["module"], rows[key]["distribution"], rows[key]["version"]) == (
             "navbench_depth", "navbench-depth", "0.1.0"), rows[key]

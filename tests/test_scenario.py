@@ -141,6 +141,8 @@ BAD = [
      ("truth.mission.cruise_speed_mps = 3.0", "allowed range is (0, 2.6]")),
     ("mission-negative-period", ("truth", "mission", "weave_period_s"), -40.0,
      ("truth.mission.weave_period_s = -40.0", "allowed range is (0, 100000]")),
+    ("mission-rise-out-of-the-water", ("truth", "mission", "rise_height_m"), 12.0,
+     ("truth.mission.rise_height_m = 12.0", "must be <= truth.mission.initial_depth_m (10.0)")),
     # rate ratios that are not whole numbers
     ("filter-rate-ratio", ("scenario", "filter_rate_hz"), 30.0,
      ("scenario.filter_rate_hz = 30.0", "must divide scenario.imu_rate_hz (100.0) into a whole number")),

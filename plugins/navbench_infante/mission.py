@@ -56,6 +56,7 @@ class MissionParameters:
     #: Allowed ranges ``(minimum, maximum, minimum excluded)``: what the surrogate and its autopilot can fly (the
     #: propeller tops out at 2.6 m/s; the fins saturate beyond ~30° of commanded pitch; a heading weave needs a period).
     RANGES = {
+        "initial_north_m": (-1e6, 1e6, False), "initial_east_m": (-1e6, 1e6, False),
         "initial_depth_m": (0.0, 1000.0, False), "cruise_speed_mps": (0.0, 2.6, True),
         "rise_start_s": (0.0, 1e5, False), "rise_height_m": (0.0, 100.0, False),
         "rise_duration_s": (0.0, 1e5, True), "dive_start_s": (0.0, 1e5, False), "dive_rate_mps": (-1.0, 1.0, False),
@@ -70,6 +71,9 @@ class MissionParameters:
             if not (low < value <= high if exclusive else low <= value <= high):
                 raise ConfigError(f"truth.mission.{key} = {value!r}: allowed range is "
                                   f"{'(' if exclusive else '['}{low:g}, {high:g}]")
+        if self.rise_height_m > self.initial_depth_m:  # the rise would take the vehicle out of the water
+            raise ConfigError(f"truth.mission.rise_height_m = {self.rise_height_m!r}: must be <= "
+                              f"truth.mission.initial_depth_m ({self.initial_depth_m!r})")
 
     def depth_reference(self, t: float) -> tuple[float, float]:
         """Depth reference z_ref (m, down) and its rate (m/s) at time t."""

@@ -37,7 +37,8 @@ class UsblTightAiding:
         if not 0.0 <= gate_probability < 1.0:
             raise ConfigError(f"aiding.usbl_tight.gate_probability = {gate_probability!r}: must be in [0, 1) "
                               "(0 disables gating)")
-        usbl = setup.sensor(sensor, needed_by="aiding usbl_tight")
+        usbl = geometry.require_usbl(setup.sensor(sensor, needed_by="aiding usbl_tight"), sensor, "usbl_tight",
+                                     ("transponder_e", "receivers_b", "measurement_covariance", "noise_model"))
         self.name = name
         self.sensor_id = sensor
         self.transponder_e = usbl.transponder_e

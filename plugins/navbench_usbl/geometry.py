@@ -21,6 +21,8 @@ from itertools import combinations
 
 import numpy as np
 
+from navbench.errors import ConfigError
+
 
 def receiver_pairs(n_receivers: int) -> tuple[tuple[int, int], ...]:
     """The RDOA pairs ``(i, j)``, ``i < j``, in lexicographic order (``rdoa_ij = range_i − range_j``)."""
@@ -159,3 +161,13 @@ __all__ = [
     "transponder_direction_b",
     "wrap_angle",
 ]
+
+
+def require_usbl(sensor_model, sensor_id: str, source: str, needs: tuple[str, ...]):
+    """``sensor_model`` itself if it has the USBL attributes ``needs``; else a one-line ConfigError naming the key
+    (``aiding.<source>.sensor``) and the sensor the source was pointed at."""
+    missing = [name for name in needs if not hasattr(sensor_model, name)]
+    if missing:
+        raise ConfigError(f"aiding.{source}.sensor = {sensor_id!r}: not a USBL sensor (it has no "
+                          f"{', '.join(missing)}); point it at a [sensors.usbl]-like table")
+    return sensor_model

@@ -57,7 +57,9 @@ class UsblLooseAiding:
                 or not 0.0 <= gate_probability < 1.0:
             raise ConfigError(f"aiding.usbl_loose.gate_probability = {gate_probability!r}: must be in [0, 1) "
                               "(0 disables gating)")
-        usbl = setup.sensor(sensor, needed_by="aiding usbl_loose")
+        usbl = geometry.require_usbl(setup.sensor(sensor, needed_by="aiding usbl_loose"), sensor, "usbl_loose",
+                                     ("transponder_e", "receivers_b", "array_center_b", "measurement_covariance",
+                                      "bearing_covariance"))
         self.name = name
         self.sensor_id = sensor
         self.attitude_jacobian = attitude_jacobian

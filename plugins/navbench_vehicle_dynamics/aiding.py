@@ -88,6 +88,11 @@ def plant_jacobians(plant, vel_b, omega_b, mat_eb, fctrl):
     return f_v, f_w, jac
 
 
+#: Model-error tuning of the ``vd-*`` strategies (docs/decisions.md, "Model-error tuning"): R sd of z_v's model error
+#: (m/s²) and the PSD of ω̂'s model error ((rad/s²)²/Hz). Also the default of the settling phase's looser values.
+DEFAULT_ACCEL_MODEL_SD_MPS2 = 1.0
+DEFAULT_OMEGA_MODEL_PSD = 1e-2
+
 #: Horizontal current (north, east) into e: ``c_e = E c``.
 _E_HORIZONTAL = np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])
 
@@ -126,18 +131,21 @@ class VehicleDynamicsAiding:
         level: int | float = 1,
         plant: str = "",
         actuators: str = "actuators",
-        omega_model_psd: float = 1e-2,
-        accel_model_sd_mps2: float = 1.0,
+        omega_model_psd: float = DEFAULT_OMEGA_MODEL_PSD,
+        accel_model_sd_mps2: float = DEFAULT_ACCEL_MODEL_SD_MPS2,
         initial_omega_sd_dps: float = 1.0,
         cross_covariance: bool = True,
         estimate_current: bool = False,
         current_sd_mps: float = 0.2,
         current_walk_psd: float = 1e-5,
         settle_s: float = 0.0,
-        settle_accel_sd_mps2: float = 1.0,
-        settle_omega_psd: float = 1e-2,
+        settle_accel_sd_mps2: float = DEFAULT_ACCEL_MODEL_SD_MPS2,
+        settle_omega_psd: float = DEFAULT_OMEGA_MODEL_PSD,
         name: str = "vehicle_dynamics",
     ):
+        if isinstance(level, bool) or not isinstance(level, (int, float)):
+            raise ConfigError(f"aiding.vehicle_dynamics.level = {level!r}: expected a number (0, 1, 2, 3 or a "
+                              "relative 1σ)")
         if level < 0:
             raise ConfigError(f"aiding.vehicle_dynamics.level = {level!r}: must be >= 0 (0, 1, 2, 3 or a relative 1σ)")
         for key, value in (("omega_model_psd", omega_model_psd), ("accel_model_sd_mps2", accel_model_sd_mps2),
@@ -155,7 +163,10 @@ class VehicleDynamicsAiding:
         self.current_var = current_sd_mps**2
         self.current_walk_psd = current_walk_psd
         plant_id = plant or setup.scenario["truth"]["plant"]
-        self.plant = setup.registry.create("plant", plant_id, perturbation=level, streams=setup.streams)
+        try:
+            self.plant = setup.registry.create("plant", plant_id, perturbation=level, streams=setup.streams)
+        except (TypeError, ValueError) as exc:  # the plant's own rule for levels (infante: int 0–3 or σ in [0, 0.5])
+            raise ConfigError(f"aiding.vehicle_dynamics.level = {level!r}: {exc}") from None
         # M and R use the white-noise PSDs the filter's INS model uses ((m/s²)²·s, (rad/s)²·s = σ² dt_h), so that the
         # cross-covariance is consistent with the Qd of the prediction it pairs with.
         psd = setup.propagator.psd
