@@ -58,6 +58,18 @@ class Registry:
             description = (doc or "").strip().splitlines()[0] if doc else ""
         self._components[(kind, id)] = Component(kind, id, obj, plugin, dist, version, description)
 
+    def add_strategies(self, package: str, resource: str = "strategies.toml") -> list[str]:
+        """Register every table of the TOML file ``resource`` shipped in ``package`` (a module name: pass the
+        plugin's ``__name__``) as a ``strategy`` (id = the table name, description = its ``description`` key), and
+        return the ids. The file must be package data (setuptools ``package-data``) of the plugin's distribution."""
+        import tomllib
+        from importlib.resources import files
+
+        strategies = tomllib.loads(files(package).joinpath(resource).read_text(encoding="utf-8"))
+        for strategy_id, data in strategies.items():
+            self.add("strategy", strategy_id, data, description=data.get("description", ""))
+        return list(strategies)
+
     def get(self, kind: str, id: str) -> Component:
         """The component, or a :class:`~navbench.errors.ComponentError` listing the ids that exist."""
         try:

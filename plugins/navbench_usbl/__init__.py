@@ -1,9 +1,6 @@
 """navbench plugin ``usbl``: the inverted ultrashort-baseline array (paper §III-A, §V-A, eq. 8), its tightly- and
 loosely-coupled aiding sources, and the loosely-coupled strategies."""
 
-import tomllib
-from importlib.resources import files
-
 from navbench import hookimpl
 from navbench_usbl.aiding import UsblTightAiding
 from navbench_usbl.loose import UsblLooseAiding
@@ -19,6 +16,4 @@ def navbench_register(registry):
     registry.add("sensor", "usbl", UsblSensor)
     registry.add("aiding", "usbl_tight", UsblTightAiding)
     registry.add("aiding", "usbl_loose", UsblLooseAiding)
-    strategies = tomllib.loads(files(__name__).joinpath("strategies.toml").read_text(encoding="utf-8"))
-    for strategy_id, data in strategies.items():
-        registry.add("strategy", strategy_id, data, description=data["description"])
+    registry.add_strategies(__name__)  # strategies.toml: the strategies, as data

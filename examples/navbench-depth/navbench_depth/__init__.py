@@ -4,9 +4,6 @@ without a bias state) and the strategies of ``strategies.toml``.
 Registered through the entry point ``depth = "navbench_depth"`` of group ``navbench`` (see ``pyproject.toml``).
 """
 
-import tomllib
-from importlib.resources import files
-
 from navbench import hookimpl
 
 from navbench_depth.aiding import DepthAiding, DepthBiasAiding
@@ -23,7 +20,4 @@ def navbench_register(registry):
     registry.add("sensor", "depth", DepthSensor)
     registry.add("aiding", "depth", DepthAiding)
     registry.add("aiding", "depth_bias", DepthBiasAiding)
-    # Strategies are data: first-party sources (usbl_tight, magnetometer, vehicle_dynamics) plus ours, by id.
-    strategies = tomllib.loads(files(__name__).joinpath("strategies.toml").read_text(encoding="utf-8"))
-    for strategy_id, data in strategies.items():
-        registry.add("strategy", strategy_id, data, description=data["description"])
+    registry.add_strategies(__name__)  # strategies.toml: the strategies, as data
