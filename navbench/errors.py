@@ -11,6 +11,10 @@ class ConfigError(NavbenchError):
     """A configuration value is wrong: the message names the key, the value and what is allowed."""
 
 
+class MissingSensorError(ConfigError):
+    """A component needs a sensor the scenario has no ``[sensors.<id>]`` table for (raised by ``RunSetup.sensor``)."""
+
+
 class PluginError(NavbenchError):
     """A plugin could not be loaded or registered: the message names the plugin and its distribution."""
 

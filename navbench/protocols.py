@@ -264,13 +264,15 @@ class RunSetup:
     sensor_models: dict[str, Any] = field(default_factory=dict)
 
     def sensor(self, sensor_id: str, needed_by: str) -> Any:
-        """The scenario's sensor model ``sensor_id``; a ConfigError naming ``needed_by`` when it has no such table."""
+        """The scenario's sensor model ``sensor_id``; a :class:`~navbench.errors.MissingSensorError` (a ConfigError)
+        naming ``needed_by`` when it has no such table."""
         if sensor_id not in self.sensor_models:
             params = self.scenario["sensors"].get(sensor_id)
             if params is None:
-                from navbench.errors import ConfigError
+                from navbench.errors import MissingSensorError
 
-                raise ConfigError(f"sensors.{sensor_id}: missing; {needed_by} needs a [sensors.{sensor_id}] table")
+                raise MissingSensorError(f"sensors.{sensor_id}: missing; {needed_by} needs a [sensors.{sensor_id}] "
+                                         "table")
             self.sensor_models[sensor_id] = self.registry.create("sensor", sensor_id, **params)
         return self.sensor_models[sensor_id]
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from navbench import hookimpl, so3, testing
-from navbench.errors import ConfigError
+from navbench.errors import MissingSensorError
 from navbench.plugins import load_registry
 from navbench.protocols import AidingResult, ErrorModel
 from navbench_magnetometer.aiding import MagnetometerAiding
@@ -38,8 +38,8 @@ def test_registered_source_conforms(kit, source_id, check):
     component = REGISTRY.get("aiding", source_id)
     try:
         check(component.obj, kit, _strategy_params(REGISTRY, source_id))
-    except ConfigError as exc:
-        if component.distribution == "navbench" or "missing" not in str(exc):
+    except MissingSensorError as exc:
+        if component.distribution == "navbench":
             raise
         pytest.skip(f"{source_id} ({component.distribution}) needs what the paper scenario lacks: {exc}")
 
