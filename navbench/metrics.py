@@ -6,6 +6,10 @@ Definitions (documented in docs/results.md, used by ``runs.parquet`` and the rep
 * ``drift_outage<i>_m``: growth of the horizontal position error over the i-th USBL outage
   ``|δp_NE(t_end)| − |δp_NE(t_start)|``, at the output samples nearest the window ends.
 * ``roll/pitch/yaw_rms_deg``: per run, sqrt of the time mean of the squared Euler-angle error over ``t >= settle_s``.
+* Per-window columns, one set per window ``w`` of :func:`scenario_windows` (the scenario's phases: before the water
+  current and from its onset to the end): ``pos_rms_<w>_m``, ``vel_rms_<w>_mps``, ``att_rms_<w>_deg`` (norm of the
+  attitude-error vector δλ), ``roll/pitch/yaw_rms_<w>_deg`` and ``nees_mean_<w>``, the same definitions as above over
+  the samples with ``t0 <= t <= t1``.
 * ``nees_mean``: per run, the time mean of its NEES over ``t >= settle_s``; ``lost``: a run not flagged diverged
   whose ``nees_mean`` exceeds :data:`LOST_NEES_FACTOR` times the number of states — errors of ~10σ on average while
   P stays finite (a filter that has lost track without going numerically bad, which the divergence screen cannot
@@ -34,13 +38,41 @@ def time_mask(time_s: np.ndarray, start_s: float, end_s: float = np.inf) -> np.n
     return (time_s >= start_s) & (time_s <= end_s)
 
 
-def run_rms(err: np.ndarray, time_s: np.ndarray, settle_s: float = 30.0) -> np.ndarray:
-    """Per-run RMS over time after ``settle_s`` of the norm of ``err`` (N, T, k) → (N,) (or (N, T) → (N,))."""
-    mask = time_mask(time_s, settle_s)
+def run_rms(err: np.ndarray, time_s: np.ndarray, settle_s: float = 30.0, end_s: float = np.inf) -> np.ndarray:
+    """Per-run RMS over ``settle_s <= t <= end_s`` of the norm of ``err`` (N, T, k) → (N,) (or (N, T) → (N,))."""
+    mask = time_mask(time_s, settle_s, end_s)
     sq = err[:, mask].astype(float) ** 2
     if sq.ndim == 3:
         sq = sq.sum(axis=2)
-    return np.sqrt(np.nanmean(sq, axis=1))
+    if sq.shape[1] == 0:
+        return np.full(sq.shape[0], np.nan)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rows (a run diverged before the window): NaN
+        return np.sqrt(np.nanmean(sq, axis=1))
+
+
+#: Names of the scenario phases of :func:`scenario_windows`.
+WINDOW_BEFORE_CURRENT = "before_current"
+WINDOW_CURRENT_ON = "current_on"
+
+
+def scenario_windows(scenario: dict, settle_s: float = 30.0) -> dict[str, tuple[float, float]]:
+    """The scenario's phases as metric windows ``name → (t0, t1)`` (s), for the per-window columns.
+
+    With a water current (``truth.current.speed_mps > 0``): ``before_current`` = [settle_s, current start] and
+    ``current_on`` = [current start, duration]. The second runs to the end, not to the current's end, because the
+    current's effect on a filter whose model ignores it outlasts the current (the paper's Figs. 4–5 and its second
+    outage end at 180 s, after the current starts). A scenario without a current, or whose current starts before
+    ``settle_s``, has no windows.
+    """
+    current = scenario.get("truth", {}).get("current", {}) or {}
+    duration = float(scenario["scenario"]["duration_s"])
+    if not float(current.get("speed_mps", 0.0)) > 0.0:
+        return {}
+    start = float(current.get("start_s", 0.0))
+    if not settle_s < start < duration:
+        return {}
+    return {WINDOW_BEFORE_CURRENT: (float(settle_s), start), WINDOW_CURRENT_ON: (start, duration)}
 
 
 def outage_drift(pos_err: np.ndarray, time_s: np.ndarray, window_s: tuple[float, float]) -> np.ndarray:
@@ -87,8 +119,22 @@ def paired_difference(a: np.ndarray, b: np.ndarray, probability: float = 0.95) -
     return mean, mean - half, mean + half
 
 
-def run_summary(ds, outages_s: list[list[float]], settle_s: float = 30.0):
-    """One row per run of a cell dataset: the ``runs.parquet`` columns (see module docstring). → pandas.DataFrame."""
+def _time_mean(values: np.ndarray, time_s: np.ndarray, t0: float, t1: float = np.inf) -> np.ndarray:
+    """Per-run time mean of (N, T) over ``t0 <= t <= t1``, NaN samples left out (NaN for an all-NaN run)."""
+    sub = values[:, time_mask(time_s, t0, t1)].astype(float)
+    if sub.shape[1] == 0:
+        return np.full(values.shape[0], np.nan)
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rows: diverged at once, no sample in the window
+        return np.nanmean(sub, axis=1)
+
+
+def run_summary(ds, outages_s: list[list[float]], settle_s: float = 30.0,
+                windows: dict[str, tuple[float, float]] | None = None):
+    """One row per run of a cell dataset: the ``runs.parquet`` columns (see module docstring). → pandas.DataFrame.
+
+    windows: ``name → (t0, t1)`` (s), the per-window columns (:func:`scenario_windows`); none by default.
+    """
     import pandas as pd
 
     time_s = ds["time"].values
@@ -107,16 +153,20 @@ def run_summary(ds, outages_s: list[list[float]], settle_s: float = 30.0):
         )
     for k, name in enumerate(("roll", "pitch", "yaw")):
         table[f"{name}_rms_deg"] = run_rms(euler[:, :, k], time_s, settle_s) * RAD_TO_DEG
-    n_runs = pos_err.shape[0]
-    if "nees" in ds:
-        nees = ds["nees"].values[:, time_mask(time_s, settle_s)].astype(float)
-        with np.errstate(invalid="ignore"), warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rows: diverged at once, no sample after settle
-            table["nees_mean"] = np.nanmean(nees, axis=1) if nees.shape[1] else np.full(n_runs, np.nan)
-    else:  # a dataset from before the NEES was recorded: no lost flag can be computed (NaN > x is False)
-        table["nees_mean"] = np.full(n_runs, np.nan)
+    # A dataset from before the NEES was recorded has none: no lost flag can be computed (NaN > x is False).
+    nees = ds["nees"].values if "nees" in ds else np.full(pos_err.shape[:2], np.nan)
+    table["nees_mean"] = _time_mean(nees, time_s, settle_s)
     dof = float(ds.attrs.get("nees_dof", np.nan))
     table["lost"] = ~table["diverged"] & (table["nees_mean"] > LOST_NEES_FACTOR * dof)
+    att_err = ds["att_err"].values if "att_err" in ds else None
+    for name, (t0, t1) in (windows or {}).items():
+        table[f"pos_rms_{name}_m"] = run_rms(pos_err, time_s, t0, t1)
+        table[f"vel_rms_{name}_mps"] = run_rms(ds["vel_err"].values, time_s, t0, t1)
+        if att_err is not None:
+            table[f"att_rms_{name}_deg"] = run_rms(att_err, time_s, t0, t1) * RAD_TO_DEG
+        for k, axis in enumerate(("roll", "pitch", "yaw")):
+            table[f"{axis}_rms_{name}_deg"] = run_rms(euler[:, :, k], time_s, t0, t1) * RAD_TO_DEG
+        table[f"nees_mean_{name}"] = _time_mean(nees, time_s, t0, t1)
     return pd.DataFrame(table)
 
 

@@ -146,8 +146,10 @@ class NavigationSystem:
         self.stateful = [s for s in self.sources if isinstance(s, StatefulAidingSource) and s.extra_states]
 
         self.nav, base_sd = initial_nav_state(scenario, truth, streams)
-        base_sd[9:12] = noise.acc_bias_sd
-        base_sd[12:15] = noise.gyro_bias_sd
+        # Bias P₀ matched to the simulated IMU unless the propagator declares its own prior (a filter-side choice).
+        prior = getattr(self.propagator, "bias_prior_sd", {})
+        base_sd[9:12] = prior.get("bias_acc", noise.acc_bias_sd)
+        base_sd[12:15] = prior.get("bias_gyro", noise.gyro_bias_sd)
         n, size = streams.n_runs, self.layout.size
         P0 = np.zeros((n, size, size))
         P0[:, :15, :15] = np.diag(base_sd**2)

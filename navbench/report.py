@@ -602,25 +602,38 @@ def _both_kept(runs, cell: str, base: str, columns: Sequence[str]):
     return a.loc[keep, list(columns)], b.loc[keep, list(columns)]
 
 
+def baseline_strategies(summaries: Mapping[str, CellSummary], baseline: str = DEFAULT_BASELINE) -> list[str]:
+    """The strategies the VD cells are compared with: ``baseline`` first, then every other paper filter without the
+    VD aiding (a declared calibration of the baseline, e.g. ``unaided-calibrated``), in matrix order."""
+    found = [baseline]
+    for cell in summaries.values():
+        if cell.paper_filter and not cell.is_vd and cell.strategy not in found:
+            found.append(cell.strategy)
+    return found
+
+
 def headline_table(runs, summaries: Mapping[str, CellSummary], cells: Mapping[str, Mapping[str, Any]],
-                   baseline: str = DEFAULT_BASELINE):
-    """The paper's headline numbers next to navbench's, one row per (metric, cell). → pandas.DataFrame.
+                   baseline: str = DEFAULT_BASELINE, baselines: Sequence[str] | None = None):
+    """The paper's headline numbers next to navbench's, one row per (metric, cell, baseline). → pandas.DataFrame.
 
     runs: ``runs.parquet`` joined with the drift columns of :func:`window_drifts` (one row per cell and run).
-    Columns: metric, strategy, navbench, paper (NaN where the paper gives no number), unit, ci_low, ci_high
-    (95 %, paired bootstrap over runs for ratios), vs_paper (navbench/paper − 1), differs, paper_says, paper_where,
-    cell, baseline, runs.
+    baselines: the strategies the ratios are taken against (default :func:`baseline_strategies`); each gets the
+    paper's "VD unaided" numbers. Columns: metric, strategy, navbench, paper (NaN where the paper gives no number),
+    unit, ci_low, ci_high (95 %, paired bootstrap over runs for ratios), vs_paper (navbench/paper − 1), differs,
+    paper_says, paper_where, cell, baseline, runs.
     """
     import pandas as pd
 
     rows: list[dict[str, Any]] = []
+    baselines = list(baselines) if baselines is not None else baseline_strategies(summaries, baseline)
 
     def add(metric: str, cell: CellSummary, value: float, unit: str, ci=(np.nan, np.nan), base: str | None = None,
             n: int | None = None, claim_key: str | None = None):
         claim = PAPER_CLAIMS.get(claim_key or metric)
-        key = None if cell.strategy == baseline else cell.paper_level
+        is_base = cell.strategy in baselines
+        key = None if is_base else cell.paper_level
         paper = float(claim.values.get(key, np.nan)) if claim else np.nan
-        if claim and (not cell.paper_filter or (cell.strategy != baseline and (not cell.is_vd or key is None))):
+        if claim and (not cell.paper_filter or (not is_base and (not cell.is_vd or key is None))):
             paper = np.nan  # not a paper filter, a non-VD strategy, or a VD level the paper has no number for
         rows.append({
             "metric": metric, "strategy": cell.strategy, "navbench": float(value), "paper": paper, "unit": unit,
@@ -640,15 +653,16 @@ def headline_table(runs, summaries: Mapping[str, CellSummary], cells: Mapping[st
         ("outage 2 y drift ratio unaided/VD", "drift_e_outage2_m"),
     ]
     for metric, column in ratio_metrics:
-        for cell in ordered:
-            base = match_baseline(cell.id, cells, baseline)
-            if cell.strategy == baseline or base is None or column not in runs:
-                continue
-            a, b = _both_kept(runs, cell.id, base, [column])
-            if a.empty:
-                continue
-            ratio, lo, hi = metrics.paired_rms_ratio(b[column].to_numpy(), a[column].to_numpy(), PROBABILITY)
-            add(metric, cell, ratio, "1", (lo, hi), base, len(a))
+        for strategy in baselines:
+            for cell in ordered:
+                base = match_baseline(cell.id, cells, strategy)
+                if cell.strategy in baselines or base is None or column not in runs:
+                    continue
+                a, b = _both_kept(runs, cell.id, base, [column])
+                if a.empty:
+                    continue
+                ratio, lo, hi = metrics.paired_rms_ratio(b[column].to_numpy(), a[column].to_numpy(), PROBABILITY)
+                add(metric, cell, ratio, "1", (lo, hi), base, len(a))
     for metric, column, unit in (("yaw RMS", "yaw_rms_deg", "deg"),
                                  ("outage 1 horizontal drift", "drift_ne_outage1_m", "m"),
                                  ("outage 2 y drift", "drift_e_outage2_m", "m")):
@@ -658,7 +672,7 @@ def headline_table(runs, summaries: Mapping[str, CellSummary], cells: Mapping[st
             rows_c = runs[(runs["cell"] == cell.id) & ~runs["diverged"].astype(bool)]
             add(metric, cell, metrics.pooled_rms(rows_c[column].to_numpy()), unit)
     for cell in ordered:
-        if cell.strategy != baseline:
+        if cell.strategy not in baselines:
             continue
         rows_c = runs[(runs["cell"] == cell.id) & ~runs["diverged"].astype(bool)]
         add("roll/pitch RMS ratio", cell, metrics.pooled_rms(rows_c["roll_rms_deg"].to_numpy())
@@ -705,6 +719,49 @@ def paired_table(runs, summaries: Mapping[str, CellSummary], cells: Mapping[str,
                          "mean_baseline": float(b[column].mean()), "mean_difference": mean, "ci_low": lo,
                          "ci_high": hi, "significant": bool(np.isfinite(lo) and (lo > 0 or hi < 0))})
     return pd.DataFrame(rows)
+
+
+#: The per-window ratios of :func:`window_table`: runs-table column (``{w}``: the window's name) → (label, unit).
+WINDOW_METRICS: Mapping[str, tuple[str, str]] = {
+    "pos_rms_{w}_m": ("position RMS", "m"),
+    "att_rms_{w}_deg": ("attitude RMS", "deg"),
+    "yaw_rms_{w}_deg": ("yaw RMS", "deg"),
+}
+
+
+def window_table(runs, summaries: Mapping[str, CellSummary], cells: Mapping[str, Mapping[str, Any]],
+                 baselines: Sequence[str], windows: Mapping[str, Sequence[float]]):
+    """Where a strategy helps: RMS ratio baseline/cell per window of the mission, on identical draws. → DataFrame.
+
+    windows: ``name → (t0, t1)`` (s), :func:`navbench.metrics.scenario_windows` (the per-window columns of
+    ``runs.parquet``). One row per (cell, baseline, window, metric): the pooled RMS of both, their ratio and its
+    95 % paired bootstrap interval (:func:`navbench.metrics.paired_rms_ratio`); runs diverged in either cell left out.
+    """
+    import pandas as pd
+
+    rows = []
+    for strategy in baselines:
+        for cell in summaries.values():
+            base = match_baseline(cell.id, cells, strategy)
+            if cell.strategy in baselines or base is None:
+                continue
+            for name, (t0, t1) in windows.items():
+                for pattern, (label, unit) in WINDOW_METRICS.items():
+                    column = pattern.format(w=name)
+                    if column not in runs:
+                        continue
+                    a, b = _both_kept(runs, cell.id, base, [column])
+                    if a.empty:
+                        continue
+                    ratio, lo, hi = metrics.paired_rms_ratio(b[column].to_numpy(), a[column].to_numpy(),
+                                                             PROBABILITY)
+                    rows.append({"cell": cell.id, "strategy": cell.strategy, "baseline": base, "window": name,
+                                 "t0_s": float(t0), "t1_s": float(t1), "metric": label, "column": column,
+                                 "unit": unit, "rms_baseline": metrics.pooled_rms(b[column].to_numpy()),
+                                 "rms_cell": metrics.pooled_rms(a[column].to_numpy()), "ratio": ratio,
+                                 "ci_low": lo, "ci_high": hi, "runs": len(a)})
+    return pd.DataFrame(rows, columns=["cell", "strategy", "baseline", "window", "t0_s", "t1_s", "metric", "column",
+                                       "unit", "rms_baseline", "rms_cell", "ratio", "ci_low", "ci_high", "runs"])
 
 
 def cells_table(runs, summaries: Mapping[str, CellSummary]):
@@ -853,10 +910,29 @@ class Report:
     sweep_axes: list[SweepAxis] = field(default_factory=list)
     paper_cells: list[str] = field(default_factory=list)  #: the cells at the paper's configuration
     baseline: str = DEFAULT_BASELINE  #: the baseline strategy
+    baselines: list[str] = field(default_factory=list)  #: every strategy the ratios are taken against
+    windows: Any = None  #: :func:`window_table` (per-window ratios; empty without scenario phases)
 
     @property
     def n_differs(self) -> int:
-        return int(self.headline["differs"].sum()) if len(self.headline) else 0
+        """Numeric paper results more than 30 % off (the divergence checks are counted apart: :meth:`counts`)."""
+        return self.counts()["numeric_differ"]
+
+    def counts(self) -> dict[str, int]:
+        """How the headline compares with the paper, numeric results and divergence checks apart.
+
+        ``numeric``: rows with a non-zero paper number, ``numeric_agree`` of them within 30 %; ``checks``: the
+        paper's "no run diverged" rows, ``checks_hold`` of them with no diverged run.
+        """
+        h = self.headline
+        if not len(h):
+            return dict.fromkeys(("numeric", "numeric_agree", "numeric_differ", "checks", "checks_hold"), 0)
+        paper = h["paper"].astype(float)
+        numeric = h[np.isfinite(paper) & (paper != 0.0)]
+        checks = h[np.isfinite(paper) & (paper == 0.0)]
+        differ = int(numeric["differs"].sum())
+        return {"numeric": len(numeric), "numeric_agree": len(numeric) - differ, "numeric_differ": differ,
+                "checks": len(checks), "checks_hold": len(checks) - int(checks["differs"].sum())}
 
 
 def build_report(results_dir: str | Path, out_dir: str | Path | None = None, *, registry=None,
@@ -912,8 +988,11 @@ def build_report(results_dir: str | Path, out_dir: str | Path | None = None, *, 
         notes.append(f"The matrix has {len(axes)} sweep(s): the paper comparison and Figs. 4–9 show only the "
                      f"{len(paper_cells)} cell(s) at the paper's configuration ({', '.join(paper_cells) or 'none'}); "
                      "the Sweeps section shows every cell against its swept value.")
-    headline = headline_table(runs, paper_cells, manifest["cells"], baseline)
+    baselines = baseline_strategies(paper_cells or summaries, baseline)
+    headline = headline_table(runs, paper_cells, manifest["cells"], baseline, baselines)
     paired = paired_table(runs, summaries, manifest["cells"], baseline)
+    phase_windows = metrics.scenario_windows(config["scenario"], settle_s)
+    by_window = window_table(runs, paper_cells or summaries, manifest["cells"], baselines, phase_windows)
     cells = cells_table(runs, summaries)
     lost = {row["cell"]: int(row["lost"]) for _, row in cells.iterrows() if row.get("lost", 0)}
     if lost:
@@ -934,6 +1013,8 @@ def build_report(results_dir: str | Path, out_dir: str | Path | None = None, *, 
     # Figs. 4–9, NEES and NIS: the paper's configuration (a sweep's every cell would be unreadable there).
     ordered = list(paper_cells.values()) or list(summaries.values())
     figures: dict[str, Path] = {}
+    if len(headline) and (np.isfinite(headline["paper"].astype(float)) & (headline["paper"] != 0.0)).any():
+        figures["forest"] = rf.plot_forest(headline, fig_dir / "forest.png", DIFFERS_THRESHOLD, PROBABILITY)
     if mission:
         try:
             figures["mission"] = _mission_figure(config, manifest.get("matrix_file") or "", fig_dir / "mission.png",
@@ -963,7 +1044,8 @@ def build_report(results_dir: str | Path, out_dir: str | Path | None = None, *, 
                 list(summaries.values()), entries, axis, fig_dir / f"sweep_{axis.name}_time.png", windows, baseline)
 
     files = []
-    tables = [("headline", headline), ("paired", paired), ("cells", cells), ("consistency", consistency),
+    tables = [("headline", headline), ("windows", by_window), ("paired", paired), ("cells", cells),
+              ("consistency", consistency),
               ("cost", cost), ("sessions", sessions)] + ([("sweep", sweep)] if sweep is not None else [])
     for name, table in tables:
         path = out / f"{name}.csv"
@@ -972,7 +1054,7 @@ def build_report(results_dir: str | Path, out_dir: str | Path | None = None, *, 
     (out / "provenance.json").write_text(json.dumps(prov, indent=1, default=str) + "\n")
     files.append(out / "provenance.json")
     report = Report(out, files, figures, headline, paired, cells, consistency, cost, sessions, prov, notes,
-                    baseline_cell, sweep, axes, list(paper_cells), baseline)
+                    baseline_cell, sweep, axes, list(paper_cells), baseline, baselines, by_window)
     (out / "summary.md").write_text(render_markdown(report, manifest, windows, settle_s))
     (out / "index.html").write_text(render_html(report, manifest, windows, settle_s))
     files += [out / "summary.md", out / "index.html"]
@@ -1033,6 +1115,12 @@ def embed_png(path: str | Path) -> str:
 
 
 #: Figures in page order: key → (title, caption).
+#: The forest plot that opens the report (not repeated among the figures).
+FOREST_TEXT = ("The headline at a glance", "Each numeric result the paper states, as navbench's value divided by the "
+               "paper's, on a log axis: the point is navbench's value, the bar its 95 % interval (ratios: paired "
+               "bootstrap over runs), the grey band ±30 % of the paper. One colour per baseline the ratio is taken "
+               "against. The divergence checks (the paper: none) are counted apart, in the sentence above.")
+
 FIGURE_TEXT: Mapping[str, tuple[str, str]] = {
     "mission": ("Mission (paper Fig. 3)", "The truth trajectory of the matrix's base scenario, the transponder, the "
                 "USBL fixes kept and lost in the outages, the current window."),
@@ -1127,6 +1215,24 @@ def _headline_rows(headline) -> list[dict[str, Any]]:
     return rows
 
 
+WINDOW_HEADERS = ("cell", "baseline", "window", "metric", "unit", "baseline RMS", "cell RMS", "ratio baseline/cell",
+                  "95 % interval", "runs")
+
+
+def _window_rows(table) -> list[list[str]]:
+    if table is None or not len(table):
+        return []
+    return [[r["cell"], r["baseline"], f"{r['window']} [{r['t0_s']:g}, {r['t1_s']:g}] s", r["metric"], r["unit"],
+             fmt(r["rms_baseline"]), fmt(r["rms_cell"]), fmt(r["ratio"]), f"[{fmt(r['ci_low'])}, {fmt(r['ci_high'])}]",
+             str(r["runs"])] for r in table.to_dict("records")]
+
+
+WINDOW_INTRO = ("The same ratios over the scenario's phases (navbench.metrics.scenario_windows): before the water "
+                "current, where the VD model is right up to its parameter errors, and from the current's onset to the "
+                "end, where the model, which knows no current, pulls the filter. Pooled RMS over the window's samples "
+                "and the runs, ratio with its 95 % paired bootstrap interval; windows.csv has every row.")
+
+
 def _paired_rows(paired) -> list[list[str]]:
     return [[r["cell"], r["baseline"], r["metric"], r["unit"], fmt(r["mean_baseline"]), fmt(r["mean_cell"]),
              fmt(r["mean_difference"]), f"[{fmt(r['ci_low'])}, {fmt(r['ci_high'])}]",
@@ -1213,12 +1319,14 @@ def _title(manifest: Mapping[str, Any]) -> tuple[str, str]:
 
 
 def _summary_sentence(report: Report) -> str:
-    with_paper = report.headline[np.isfinite(report.headline["paper"])] if len(report.headline) else report.headline
-    n = len(with_paper)
-    k = int(with_paper["differs"].sum()) if n else 0
-    return (f"{n - k} of the {n} headline numbers the paper states are within 30 % of navbench's; {k} differ by "
-            f"more (flagged 'differs' below). The docs (docs/report.md) discuss why navbench can differ: the "
-            f"INFANTE surrogate model, the filter's model-error tuning and the metric definitions.")
+    c = report.counts()
+    against = " and ".join(f"'{b}'" for b in report.baselines) or f"'{report.baseline}'"
+    return (f"Of the {c['numeric']} numeric results the paper states (ratios against {against}), {c['numeric_agree']} "
+            f"are within 30 % of navbench's and {c['numeric_differ']} differ by more (flagged 'differs' below). "
+            f"Apart from those, {c['checks_hold']} of the {c['checks']} divergence checks hold (the paper: no run "
+            "diverged). The docs (docs/report.md, docs/results-morgado2014.md) discuss why navbench can differ: the "
+            "INFANTE surrogate model, the baseline's calibration, the filter's model-error noise and the metric "
+            "definitions.")
 
 
 def _headline_value(report: Report, metric: str, cell: str) -> float:
@@ -1239,24 +1347,40 @@ def explanations(report: Report) -> list[str]:
     ``docs/results-morgado2014.md``.
     """
     out = []
-    baseline = report.baseline_cell or ""
-    drift = _headline_value(report, "outage 2 y drift", baseline)
-    if np.isfinite(drift):
+    h = report.headline
+    if not len(h):
+        return out
+    drifts = {}
+    for strategy in report.baselines:
+        rows = h[(h["metric"] == "outage 2 y drift") & (h["strategy"] == strategy)]
+        if len(rows):
+            drifts[strategy] = float(rows["navbench"].iloc[0])
+    if drifts:
+        said = "; ".join(f"'{b}' {v:.3g} m" for b, v in drifts.items())
         out.append(
-            f"The baseline is much stronger than the paper's. navbench's '{baseline}' filter drifts {drift:.3g} m in "
-            "y over the second outage, where the paper reports 17.62 m. Its noise model is matched to the "
-            "simulated sensors and it is not detuned to reproduce a ratio, so every unaided/VD ratio is smaller "
-            "than the paper's.")
+            f"The baseline's second-outage y drift sets the scale of every ratio: {said}, where the paper reports "
+            "17.62 m. 'unaided' is matched to the simulated sensors; a baseline named '-calibrated' makes one "
+            "declared choice the paper leaves open, calibrated on that one number (docs/decisions.md, 'Calibrated "
+            "baseline'), and every other number against it is a prediction.")
     # The paper's VD filters only (cells the headline gives paper numbers): not a loosely-coupled or other variant.
-    with_paper = report.headline[np.isfinite(report.headline["paper"].astype(float))] if len(report.headline) else None
-    vd_cells = [c for c in (with_paper["cell"].unique() if with_paper is not None else []) if c != baseline]
+    with_paper = h[np.isfinite(h["paper"].astype(float))]
+    vd_cells = [c for c in with_paper["cell"].unique()
+                if not with_paper[with_paper["cell"] == c]["strategy"].isin(report.baselines).any()]
     yaw = [v for v in (_headline_value(report, "yaw RMS", c) for c in vd_cells) if np.isfinite(v)]
     if yaw:
         out.append(
-            f"The VD filters' yaw RMS is {_span(yaw)} deg, against the paper's ≈ 0.04 deg. "
-            "The embedded model knows no current, so its model-error noise is inflated to stay robust while the "
-            "current acts. That inflation weakens the VD information everywhere, and it also hides most of the "
-            "difference between perturbation levels.")
+            f"The VD filters' yaw RMS is {_span(yaw)} deg, against the paper's ≈ 0.04 deg. The one-change experiments "
+            "behind it (the VD model-error noise, the geomagnetic field) are in docs/results-morgado2014.md.")
+    win = report.windows
+    if win is not None and len(win):
+        pos = win[(win["metric"] == "position RMS") & win["cell"].isin(vd_cells)]
+        for window in dict.fromkeys(pos["window"]):
+            part = pos[pos["window"] == window]
+            out.append(
+                f"Over the window '{window}' ([{part['t0_s'].iloc[0]:g}, {part['t1_s'].iloc[0]:g}] s) the "
+                f"baseline/VD position RMS ratio is {_span(part['ratio'].tolist())} (each baseline, each level; "
+                "the table 'Where the VD helps'). The embedded model knows no current (paper §V-B), so the ratio "
+                "falls once the current acts.")
     vd_drift = [v for v in (_headline_value(report, "outage 2 y drift", c) for c in vd_cells) if np.isfinite(v)]
     if vd_drift:
         out.append(
@@ -1359,19 +1483,29 @@ def render_html(report: Report, manifest: Mapping[str, Any], windows: Mapping[st
              "Definitions</a></nav>"]
     parts += [f"<p class=\"note\">{_esc(n)}</p>" for n in report.notes]
     parts.append(f"<p class=\"verdict\">{_esc(_summary_sentence(report))}</p>")
+    if "forest" in report.figures:
+        parts.append(f"<figure id=\"fig-forest\"><img src=\"{embed_png(report.figures['forest'])}\" alt=\""
+                     f"{_esc(FOREST_TEXT[0])}\"><figcaption><b>{_esc(FOREST_TEXT[0])}.</b> {_esc(FOREST_TEXT[1])}"
+                     "</figcaption></figure>")
 
     parts.append("<h2 id=\"headline\">The paper's headline results next to navbench's</h2>")
-    rows = [[_esc(r["metric"]), _esc(r["cell"]), f"<b>{_esc(r['navbench'])}</b>", _esc(r["ci"]), _esc(r["unit"]),
-             _esc(r["paper"]), r["tag"], f"{_esc(r['says'])} <span class=\"muted small\">({_esc(r['where'])})</span>"
-             if r["says"] else "", _esc(r["runs"])] for r in _headline_rows(report.headline)]
-    parts.append(_html_table(("metric", "cell", "navbench", "95 % interval", "unit", "paper", "vs paper",
-                              "the paper says", "runs"), rows, (False, False, True, True, False, True, False, False,
-                                                                True), raw=True))
+    rows = [[_esc(r["metric"]), _esc(r["cell"]), _esc(r["baseline"]), f"<b>{_esc(r['navbench'])}</b>",
+             _esc(r["ci"]), _esc(r["unit"]), _esc(r["paper"]), r["tag"],
+             f"{_esc(r['says'])} <span class=\"muted small\">({_esc(r['where'])})</span>" if r["says"] else "",
+             _esc(r["runs"])] for r in _headline_rows(report.headline)]
+    parts.append(_html_table(("metric", "cell", "vs baseline", "navbench", "95 % interval", "unit", "paper",
+                              "vs paper", "the paper says", "runs"), rows,
+                             (False, False, False, True, True, False, True, False, False, True), raw=True))
     parts.append("<p class=\"small muted\">Ratios are baseline ÷ VD cell on the same runs (larger: VD better). "
                  "Drifts are RMS over runs of the per-run drift over the outage. Definitions at the end.</p>")
     parts.append("<h3 id=\"why\">Why navbench differs from the paper where it does</h3><ul>"
                  + "".join(f"<li>{_esc(s)}</li>" for s in explanations(report)) + "</ul>")
 
+    window_rows = _window_rows(report.windows)
+    if window_rows:
+        parts.append("<h2 id=\"windows\">Where the VD helps: ratios per mission phase</h2>"
+                     f"<p class=\"small\">{_esc(WINDOW_INTRO)}</p>")
+        parts.append(_html_table(WINDOW_HEADERS, window_rows, (False,) * 5 + (True,) * 5))
     parts.append("<h2 id=\"figures\">Figures</h2>")
     window_text = ", ".join(f"[{a:g}, {b:g}] s" for a, b in windows.get("outages_s", [])) or "none"
     current = windows.get("current")
@@ -1442,13 +1576,21 @@ def render_markdown(report: Report, manifest: Mapping[str, Any], windows: Mappin
     title, subtitle = _title(manifest)
     lines = [f"# {title}", "", subtitle + ".", ""]
     lines += [f"> **Note.** {n}" for n in report.notes]
-    lines += ["", _summary_sentence(report), "", "## The paper's headline results next to navbench's", ""]
-    rows = [[r["metric"], r["cell"], r["navbench"], r["ci"], r["unit"], r["paper"], r["text"],
+    lines += ["", _summary_sentence(report), ""]
+    if "forest" in report.figures:
+        rel = Path(report.figures["forest"]).relative_to(report.out_dir).as_posix()
+        lines += [f"![{FOREST_TEXT[0]}]({rel})", f"*{FOREST_TEXT[0]}.* {FOREST_TEXT[1]}", ""]
+    lines += ["## The paper's headline results next to navbench's", ""]
+    rows = [[r["metric"], r["cell"], r["baseline"], r["navbench"], r["ci"], r["unit"], r["paper"], r["text"],
              f"{r['says']} ({r['where']})" if r["says"] else ""] for r in _headline_rows(report.headline)]
-    lines += [_md_table(("metric", "cell", "navbench", "95 % interval", "unit", "paper", "vs paper",
+    lines += [_md_table(("metric", "cell", "vs baseline", "navbench", "95 % interval", "unit", "paper", "vs paper",
                          "the paper says"), rows), ""]
     lines += ["### Why navbench differs from the paper where it does", ""]
     lines += [f"- {s}" for s in explanations(report)] + [""]
+    window_rows = _window_rows(report.windows)
+    if window_rows:
+        lines += ["## Where the VD helps: ratios per mission phase", "", WINDOW_INTRO, "",
+                  _md_table(WINDOW_HEADERS, window_rows), ""]
     lines += ["## Figures", ""]
     for key, (fig_title, caption) in FIGURE_TEXT.items():
         if key in report.figures:

@@ -360,3 +360,52 @@ def plot_sweep_time(cells: Sequence[CellSummary], entries: Mapping[str, Mapping[
 
 __all__ = ["BASELINE_COLOR", "ERROR_FIGURES", "cell_colors", "plot_error_rms", "plot_nees", "plot_nis", "plot_sweep",
            "plot_sweep_time"]
+
+
+def plot_forest(headline, path: str | Path, threshold: float = 0.30, probability: float = 0.95) -> Path:
+    """The headline at a glance: each numeric paper result as navbench/paper on a log axis, one row per result.
+
+    headline: :func:`navbench.report.headline_table` rows; the rows with a finite, non-zero paper number are drawn
+    (the zero-divergence checks are counted apart, not drawn). The point is navbench's value over the paper's, the bar
+    its 95 % interval over the paper's value where it has one (ratios), the grey band ±``threshold``. One colour per
+    baseline the row's ratio is taken against (black: a row of a baseline itself).
+    """
+    rows = headline[np.isfinite(headline["paper"].astype(float)) & (headline["paper"].astype(float) != 0.0)]
+    n = max(len(rows), 1)
+    fig = new_figure(9.0, 1.2 + 0.24 * n)
+    ax = fig.subplots()
+    ax.axvspan(1.0 - threshold, 1.0 + threshold, color="0.88", lw=0, label=f"±{threshold:.0%} of the paper")
+    ax.axvline(1.0, color="0.45", lw=0.8)
+    baselines = [b for b in dict.fromkeys(rows["baseline"]) if b]
+    palette = {b: _CYCLE[k % len(_CYCLE)] for k, b in enumerate(baselines)}
+    seen: set[str] = set()
+    labels = []
+    for y, row in enumerate(rows.to_dict("records")):
+        paper = float(row["paper"])
+        value = float(row["navbench"]) / paper
+        color = palette.get(row["baseline"], BASELINE_COLOR)
+        legend = f"ratio against {row['baseline']}" if row["baseline"] else "a baseline's own number"
+        lo, hi = float(row["ci_low"]) / paper, float(row["ci_high"]) / paper
+        err = None
+        if np.isfinite(lo) and np.isfinite(hi) and lo > 0:
+            err = [[max(value - lo, 0.0)], [max(hi - value, 0.0)]]
+        ax.errorbar([value], [y], xerr=err, fmt="o", ms=4, color=color, ecolor=color, elinewidth=1.2, capsize=2,
+                    label=legend if legend not in seen else None)
+        seen.add(legend)
+        against = f" vs {row['baseline']}" if row["baseline"] else ""
+        labels.append(f"{row['metric']} — {row['cell']}{against}")
+    ax.set_yticks(range(len(labels)), labels, fontsize=7)
+    ax.set_ylim(len(labels) - 0.5, -0.5)
+    ax.set_xscale("log")
+    from matplotlib.ticker import FixedLocator, FuncFormatter, NullFormatter
+
+    lo_x, hi_x = ax.get_xlim()
+    ticks = [t for t in (0.02, 0.05, 0.1, 0.2, 0.5, 0.7, 1.0, 1.3, 2.0, 5.0, 10.0, 20.0, 50.0) if lo_x <= t <= hi_x]
+    ax.xaxis.set_major_locator(FixedLocator(ticks))
+    ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{v:g}"))
+    ax.xaxis.set_minor_formatter(NullFormatter())
+    ax.set_xlabel(f"navbench / paper (log scale); bars: {probability:.0%} interval")
+    ax.grid(True, axis="x", lw=0.4, alpha=0.5)
+    ax.set_title("The paper's numeric results, navbench's value relative to the paper's", fontsize=10)
+    fig.legend(loc="outside lower center", ncol=3, fontsize=8, frameon=False)
+    return save_figure(fig, path)

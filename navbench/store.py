@@ -270,7 +270,6 @@ class ResultStore:
         """Assemble the cell's chunks (in run order) into its dataset and table; returns the table."""
         import xarray as xr
 
-        from navbench.metrics import run_summary
         from navbench.results import write_atomic
 
         chunks = self._plan.chunks()
@@ -283,12 +282,20 @@ class ResultStore:
                                                          combine_attrs="identical")
         write_atomic(ds, self.cell_path(cell.id))
         ds["diverged"] = ds["diverged"].astype(bool)
-        table = run_summary(ds, cell.outages_s, self._plan.settle_s)
-        table.insert(0, "strategy", cell.strategy.id)
-        table.insert(0, "cell", cell.id)
+        table = self._run_table(cell, ds)
         write_parquet_atomic(table, self.cell_table_path(cell.id))
         shutil.rmtree(self.cells_dir / cell.id, ignore_errors=True)
         self._mark_complete(cell, reused=False, table=table)
+        return table
+
+    def _run_table(self, cell, ds):
+        """The cell's rows of ``runs.parquet``: :func:`navbench.metrics.run_summary` over the scenario's windows."""
+        from navbench.metrics import run_summary, scenario_windows
+
+        settle_s = self._plan.settle_s
+        table = run_summary(ds, cell.outages_s, settle_s, scenario_windows(cell.scenario.data, settle_s))
+        table.insert(0, "strategy", cell.strategy.id)
+        table.insert(0, "cell", cell.id)
         return table
 
     def _mark_complete(self, cell, reused: bool, table=None) -> None:
@@ -296,16 +303,19 @@ class ResultStore:
 
         if table is None:
             path = self.cell_table_path(cell.id)
+            from navbench.metrics import scenario_windows
+
             try:
                 table = pd.read_parquet(path)
-            except Exception:  # missing or damaged: recompute from the cell dataset
-                from navbench.metrics import run_summary
+                # A table written before the per-window columns existed is recomputed, not reused with gaps.
+                windows = scenario_windows(cell.scenario.data, self._plan.settle_s)
+                if any(f"pos_rms_{name}_m" not in table for name in windows):
+                    raise KeyError("per-window columns")
+            except Exception:  # missing, damaged or stale: recompute from the cell dataset
                 from navbench.results import open_dataset
 
                 ds = open_dataset(self.cell_path(cell.id))
-                table = run_summary(ds, cell.outages_s, self._plan.settle_s)
-                table.insert(0, "strategy", cell.strategy.id)
-                table.insert(0, "cell", cell.id)
+                table = self._run_table(cell, ds)
                 write_parquet_atomic(table, path)
         self._tables[cell.id] = table
         entry = self.manifest["cells"][cell.id]

@@ -162,3 +162,52 @@ def test_lost_runs_are_those_confidently_wrong_but_not_diverged():
     table = run_summary(ds, [], settle_s=30.0)
     np.testing.assert_allclose(table["nees_mean"][:3], [15.0, 15.0 * LOST_NEES_FACTOR * 1.01, 15.0])
     assert table["lost"].tolist() == [False, True, False, False]
+
+
+def test_scenario_windows_follow_the_current():
+    scenario = {"scenario": {"duration_s": 200.0},
+                "truth": {"current": {"speed_mps": 0.1, "start_s": 125.0, "end_s": 185.0}}}
+    assert metrics.scenario_windows(scenario, 30.0) == {"before_current": (30.0, 125.0),
+                                                         "current_on": (125.0, 200.0)}
+    # No current, or a current that starts before the metrics do: no phases to compare.
+    assert metrics.scenario_windows({"scenario": {"duration_s": 200.0}, "truth": {}}, 30.0) == {}
+    still = {"scenario": {"duration_s": 200.0}, "truth": {"current": {"speed_mps": 0.0, "start_s": 125.0}}}
+    assert metrics.scenario_windows(still, 30.0) == {}
+    early = {"scenario": {"duration_s": 200.0}, "truth": {"current": {"speed_mps": 0.1, "start_s": 10.0}}}
+    assert metrics.scenario_windows(early, 30.0) == {}
+
+
+def test_per_window_columns_by_hand():
+    """Per-window RMS and NEES means over t0 <= t <= t1 only, against values worked out by hand."""
+    import xarray as xr
+
+    from navbench.metrics import run_summary
+
+    time_s = np.arange(0.0, 11.0, 1.0)  # 0, 1, …, 10 s
+    pos = np.zeros((2, time_s.size, 3))
+    # Window a = [2, 5] (samples 2, 3, 4, 5), window b = [5, 10] (samples 5 … 10; t = 5 belongs to both).
+    pos[0, 2:6] = [3.0, 4.0, 0.0]  # norm 5 on all of a
+    pos[0, 6:] = [0.0, 0.0, 1.0]  # norm 1 after a; sample 5 (norm 5) is in b too
+    pos[1, [2, 4]] = [0.0, 2.0, 0.0]  # norms 2, 0, 2, 0 on a
+    pos[:, :2] = 1e6  # outside both windows: must not count
+    euler = np.zeros((2, time_s.size, 3))
+    euler[:, :, 2] = np.deg2rad(0.5)  # yaw error 0.5 deg everywhere
+    att = euler.copy()
+    nees = np.tile(np.arange(time_s.size, dtype=float), (2, 1))  # NEES = t
+    ds = xr.Dataset(
+        {"pos_err": (("run", "time", "a"), pos), "vel_err": (("run", "time", "a"), 2.0 * pos),
+         "euler_err": (("run", "time", "a"), euler), "att_err": (("run", "time", "a"), att),
+         "nees": (("run", "time"), nees), "diverged": (("run",), np.zeros(2, bool))},
+        coords={"run": [0, 1], "time": time_s}, attrs={"nees_dof": 15},
+    )
+    table = run_summary(ds, [], settle_s=0.0, windows={"a": (2.0, 5.0), "b": (5.0, 10.0)})
+    np.testing.assert_allclose(table["pos_rms_a_m"], [5.0, np.sqrt((4 + 0 + 4 + 0) / 4)], rtol=1e-12)
+    np.testing.assert_allclose(table["pos_rms_b_m"], [np.sqrt((25 + 5 * 1) / 6), 0.0], rtol=1e-12, atol=0)
+    np.testing.assert_allclose(table["vel_rms_a_mps"], 2.0 * table["pos_rms_a_m"], rtol=1e-12)
+    np.testing.assert_allclose(table["yaw_rms_a_deg"], 0.5, rtol=1e-6)
+    np.testing.assert_allclose(table["att_rms_b_deg"], 0.5, rtol=1e-6)
+    np.testing.assert_allclose(table["roll_rms_a_deg"], 0.0, atol=0)
+    np.testing.assert_allclose(table["nees_mean_a"], (2 + 3 + 4 + 5) / 4, rtol=1e-12)
+    np.testing.assert_allclose(table["nees_mean_b"], np.mean([5, 6, 7, 8, 9, 10]), rtol=1e-12)
+    # Without windows there are no per-window columns (a scenario without phases).
+    assert not any("_a_" in c or c.endswith("_a") for c in run_summary(ds, [], settle_s=0.0).columns)

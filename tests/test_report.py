@@ -81,7 +81,7 @@ def report_dir(store):
     done = subprocess.run([sys.executable, "-m", "navbench.cli", "report", str(store), "--out", str(out)],
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
-    assert "paper numbers differ" in done.stdout
+    assert "numeric paper results differ" in done.stdout and "divergence checks hold" in done.stdout
     return out
 
 
@@ -96,11 +96,11 @@ def row(table: pd.DataFrame, metric: str, cell: str) -> pd.Series:
 
 
 def test_writes_every_file_and_the_headline_columns(report_dir):
-    for name in ("index.html", "summary.md", "headline.csv", "paired.csv", "cells.csv", "consistency.csv",
-                 "cost.csv", "sessions.csv", "provenance.json"):
+    for name in ("index.html", "summary.md", "headline.csv", "windows.csv", "paired.csv", "cells.csv",
+                 "consistency.csv", "cost.csv", "sessions.csv", "provenance.json"):
         assert (report_dir / name).stat().st_size > 0, name
     for fig in ("mission", "pos_err_rms", "vel_err_rms", "euler_err_rms", "vd_vel_err_rms", "vd_acc_err_rms",
-                "vd_omega_err_rms", "nees", "nis"):
+                "vd_omega_err_rms", "nees", "nis", "forest"):
         assert (report_dir / "figures" / f"{fig}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", fig
     table = headline(report_dir)
     assert list(table.columns[:4]) == ["metric", "strategy", "navbench", "paper"]
@@ -143,6 +143,43 @@ def test_headline_numbers_recomputed_from_the_cell_datasets(store, report_dir):
         assert row(table, "outage 2 y drift", cell)["navbench"] == pytest.approx(y_drift(ds, OUTAGES_S[1]), rel=1e-6)
         assert row(table, "yaw RMS", cell)["navbench"] == pytest.approx(yaw_rms(ds), rel=1e-8)
         assert row(table, "diverged runs", cell)["navbench"] == int(ds["diverged"].sum())
+
+
+def test_window_ratios_recomputed_from_the_cell_datasets(store, report_dir):
+    """The per-phase ratios (TINY: the current starts at 6 s, settle 2 s) from the raw datasets, by hand."""
+    windows = pd.read_csv(report_dir / "windows.csv")
+    cells = {c: open_cell(store, c) for c in ("unaided", "vd-l1", "vd-l3")}
+    assert set(windows["window"]) == {"before_current", "current_on"}
+
+    def pooled(ds, t0, t1, variable="pos_err"):
+        err = ds[variable].sel(time=slice(t0, t1)).values.astype(float)
+        return np.sqrt(np.mean(np.sum(err**2, axis=2)))
+
+    for vd in ("vd-l1", "vd-l3"):
+        for window, (t0, t1) in {"before_current": (SETTLE_S, 6.0), "current_on": (6.0, 12.0)}.items():
+            got = windows[(windows["cell"] == vd) & (windows["window"] == window)].set_index("metric")
+            assert got.loc["position RMS", "ratio"] == pytest.approx(
+                pooled(cells["unaided"], t0, t1) / pooled(cells[vd], t0, t1), rel=1e-6)
+            assert got.loc["attitude RMS", "ratio"] == pytest.approx(
+                pooled(cells["unaided"], t0, t1, "att_err") / pooled(cells[vd], t0, t1, "att_err"), rel=1e-6)
+            assert got.loc["position RMS", "ci_low"] <= got.loc["position RMS", "ratio"] <= got.loc[
+                "position RMS", "ci_high"]
+    # The per-window columns of runs.parquet are there for every cell.
+    runs = pd.read_parquet(store / "runs.parquet")
+    assert runs["pos_rms_before_current_m"].notna().all() and runs["yaw_rms_current_on_deg"].notna().all()
+    assert "Where the VD helps" in (report_dir / "summary.md").read_text("utf-8")
+
+
+def test_divergence_checks_are_counted_apart(report_dir):
+    """The verdict counts numeric results and the 'no run diverged' checks separately."""
+    table = headline(report_dir)
+    numeric = table[table["paper"].notna() & (table["paper"] != 0)]
+    checks = table[table["metric"] == "diverged runs"]
+    summary = (report_dir / "summary.md").read_text("utf-8")
+    differ = int(numeric["differs"].sum())
+    assert (f"Of the {len(numeric)} numeric results the paper states" in summary
+            and f"{len(numeric) - differ} are within 30 % of navbench's and {differ} differ by more" in summary)
+    assert f"{len(checks) - int(checks['differs'].sum())} of the {len(checks)} divergence checks hold" in summary
 
 
 def test_differs_flag_is_the_30_percent_rule(report_dir):
@@ -188,7 +225,7 @@ def test_index_html_is_self_contained_with_provenance(store, report_dir):
     assert "<script" not in html and "<link" not in html and "url(" not in html
     # Nothing is fetched: every src is a data URI (a plain <a href> to the web would still be allowed).
     sources = re.findall(r'\bsrc="([^"]*)"', html)
-    assert len(sources) == 9
+    assert len(sources) == 10  # Figs. 3-9, NEES, NIS and the forest plot
     for src in sources:
         assert src.startswith("data:image/png;base64,")
         assert base64.b64decode(src.split(",", 1)[1])[:8] == b"\x89PNG\r\n\x1a\n"
@@ -208,7 +245,7 @@ def test_differences_are_explained_with_this_reports_numbers(report_dir):
     drift = float(row(table, "outage 2 y drift", "unaided")["navbench"])
     summary = (report_dir / "summary.md").read_text(encoding="utf-8")
     section = summary.split("### Why navbench differs from the paper where it does", 1)[1].split("## Figures", 1)[0]
-    assert f"drifts {drift:.3g} m in y over the second outage" in section
+    assert f"'unaided' {drift:.3g} m, where the paper reports 17.62 m" in section
     assert "surrogate" in section
     assert "Why navbench differs from the paper where it does" in (report_dir / "index.html").read_text("utf-8")
 
@@ -265,7 +302,7 @@ def render(page: Path, tmp_path: Path) -> tuple[dict, list[str]]:
 
 def test_index_html_renders_in_chromium_with_every_figure(report_dir, tmp_path):
     probe, console = render(report_dir / "index.html", tmp_path)
-    assert probe["total"] == 9
+    assert probe["total"] == 10
     assert probe["loaded"] == probe["total"], probe
     assert probe["errors"] == [] and console == []
 
@@ -276,7 +313,7 @@ def test_the_chromium_probe_sees_a_broken_figure(report_dir, tmp_path):
     page.write_text(re.sub(r'src="data:image/png;base64,[^"]{64}', 'src="data:image/png;base64,AAAA',
                            (report_dir / "index.html").read_text(), count=1))
     probe, _console = render(page, tmp_path)
-    assert probe["total"] == 9 and probe["loaded"] == 8
+    assert probe["total"] == 10 and probe["loaded"] == 9
     assert probe["errors"] == ["IMG"]
 
 
@@ -431,8 +468,8 @@ def test_sweep_section_figures_and_paper_cells(sweep_report):
     assert not (out / "figures" / "sweep_sigma_drift.png").exists()  # the σ sweep has no swept outage
     html = (out / "index.html").read_text("utf-8")
     assert '<h2 id="sweeps">Sweeps</h2>' in html and 'href="#sweeps"' in html
-    # Every figure embedded: 8 time figures/NEES/NIS (no mission) + 7 sweep figures.
-    assert len(re.findall(r'src="data:image/png;base64,', html)) == len(sweep_report.figures) == 15
+    # Every figure embedded: the forest plot, 8 time figures/NEES/NIS (no mission) + 7 sweep figures.
+    assert len(re.findall(r'src="data:image/png;base64,', html)) == len(sweep_report.figures) == 16
     summary = (out / "summary.md").read_text("utf-8")
     assert "## Sweeps" in summary and "#### horizontal drift over the swept outage" in summary
     assert "unaided [outage2=1] (not swept)" in summary

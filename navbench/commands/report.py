@@ -33,11 +33,15 @@ def run(args: argparse.Namespace) -> int:
                           mission=not args.no_mission)
     headline = report.headline
     stated = headline[headline["paper"].notna()] if len(headline) else headline
+    counts = report.counts()
     print(f"report of {args.results_dir}: {len(report.cells)} cell(s), {len(report.figures)} figure(s); "
-          f"{report.n_differs} of {len(stated)} paper numbers differ by more than 30 %")
+          f"{counts['numeric_differ']} of {counts['numeric']} numeric paper results differ by more than 30 %; "
+          f"{counts['checks_hold']} of {counts['checks']} divergence checks hold")
     for row in stated.itertuples(index=False):
         flag = "DIFFERS" if row.differs else "ok     "
-        print(f"  {flag} {row.metric:<34} {row.cell:<14} navbench {row.navbench:9.4g}  paper {row.paper:9.4g}")
+        against = f"vs {row.baseline}" if row.baseline else ""
+        print(f"  {flag} {row.metric:<34} {row.cell:<20} {against:<24} navbench {row.navbench:9.4g}  "
+              f"paper {row.paper:9.4g}")
     for note in report.notes:
         print(f"note: {note}")
     print(f"wrote {report.out_dir / 'index.html'}, {report.out_dir / 'summary.md'} and "

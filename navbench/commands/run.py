@@ -27,7 +27,7 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from navbench.errors import ConfigError
-    from navbench.metrics import run_summary
+    from navbench.metrics import run_summary, scenario_windows
     from navbench.pipeline import run_strategy
     from navbench.results import batch_to_dataset, write_atomic
     from navbench.scenario import load_scenario
@@ -52,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     write_atomic(ds, out / f"{strategy.id}.nc")
     outages = scenario.data["sensors"].get("usbl", {}).get("outages_s", [])
-    table = run_summary(ds, outages)
+    table = run_summary(ds, outages, windows=scenario_windows(scenario.data))
     table.insert(0, "strategy", strategy.id)
     tmp = out / f".{strategy.id}.runs.csv.tmp"
     table.to_csv(tmp, index=False)

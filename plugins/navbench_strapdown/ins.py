@@ -242,6 +242,11 @@ class StrapdownINS:
     acc_bias_walk_psd, gyro_bias_walk_psd
         PSD of the bias random-walk drivers ``ḃ = n_b``, (m/s³)²/Hz and (rad/s²)²/Hz (the paper gives no value;
         0 = constant biases).
+    acc_bias_prior_sd_mg, gyro_bias_prior_sd_dps
+        The filter's prior 1σ of the bias errors per axis (mg, deg/s), its P₀ of ``δb_a``, ``δb_ω``. ``None``
+        (default): matched to the simulated IMU's turn-on bias (Table II's "Bias" column). The paper gives no P₀ for
+        the biases (Table III lists position, velocity and attitude only); the calibrated baseline sets it
+        (``docs/decisions.md``, "Calibrated baseline").
     corrections
         ``False``: plain integration, without coning, sculling and scrolling (for comparisons).
     exact_rotation
@@ -258,6 +263,8 @@ class StrapdownINS:
         gyro_noise_psd: float | np.ndarray | None = None,
         acc_bias_walk_psd: float | np.ndarray = 0.0,
         gyro_bias_walk_psd: float | np.ndarray = 0.0,
+        acc_bias_prior_sd_mg: float | None = None,
+        gyro_bias_prior_sd_dps: float | None = None,
         corrections: bool = True,
         exact_rotation: bool = True,
     ) -> None:
@@ -291,6 +298,18 @@ class StrapdownINS:
             if np.any(value < 0) or not np.all(np.isfinite(value)):
                 raise ConfigError(f"{name} PSD must be finite and >= 0, got {value}")
             value.flags.writeable = False
+        for key, value in (("acc_bias_prior_sd_mg", acc_bias_prior_sd_mg),
+                           ("gyro_bias_prior_sd_dps", gyro_bias_prior_sd_dps)):
+            if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float))
+                                      or not 0.0 <= value < np.inf):
+                raise ConfigError(f"propagator.strapdown.{key} = {value!r}: expected a finite number >= 0 (or leave "
+                                  "it out to match the simulated IMU)")
+        #: P₀ 1σ of the bias error blocks (m/s², rad/s); a block left out is matched to the simulated IMU.
+        self.bias_prior_sd = {}
+        if acc_bias_prior_sd_mg is not None:
+            self.bias_prior_sd["bias_acc"] = float(acc_bias_prior_sd_mg) * MG
+        if gyro_bias_prior_sd_dps is not None:
+            self.bias_prior_sd["bias_gyro"] = float(gyro_bias_prior_sd_dps) * DEG_PER_S
         self.corrections = bool(corrections)
         self.exact_rotation = bool(exact_rotation)
         self._cycle = _bilinear_coefficients(self.steps_per_update, self.dt_high, self.corrections)

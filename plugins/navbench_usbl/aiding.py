@@ -14,6 +14,10 @@ The residual is ``z = measured − predicted`` for the four ranges and the six r
 differences of the range rows. The measurement covariance is the one the ``usbl`` sensor generates its noise with
 (``measurement_covariance()``), so the filter's R is consistent with the data by construction.
 
+``measurements = "ranges"`` uses the four ranges alone (a reading of the paper's "ranges and range differences" where
+the differences are not fused; one of the open choices the calibration sweep tries, ``docs/decisions.md``). The
+default ``"ranges+rdoa"`` is the paper's.
+
 Optional chi-square innovation gating (off by default): a run whose NIS exceeds the ``gate_probability`` quantile is
 skipped at that fix (the filter counts rejections per source and run).
 """
@@ -27,13 +31,20 @@ from navbench.errors import ConfigError
 from navbench.protocols import AidingResult, RunSetup, StepContext
 from navbench_usbl import geometry
 
+#: The residual sets ``usbl_tight`` can fuse: the paper's ranges and RDOAs, or the ranges alone.
+MEASUREMENTS = ("ranges+rdoa", "ranges")
+
 
 class UsblTightAiding:
     """Tightly-coupled USBL ranges + RDOA to one transponder (residuals of 10 rows at each 1 Hz fix)."""
 
     extra_states: tuple[tuple[str, int], ...] = ()
 
-    def __init__(self, setup: RunSetup, sensor: str = "usbl", gate_probability: float = 0.0, name: str = "usbl_tight"):
+    def __init__(self, setup: RunSetup, sensor: str = "usbl", gate_probability: float = 0.0,
+                 measurements: str = "ranges+rdoa", name: str = "usbl_tight"):
+        if measurements not in MEASUREMENTS:
+            raise ConfigError(f"aiding.usbl_tight.measurements = {measurements!r}: expected one of "
+                              f"{', '.join(repr(m) for m in MEASUREMENTS)}")
         if not 0.0 <= gate_probability < 1.0:
             raise ConfigError(f"aiding.usbl_tight.gate_probability = {gate_probability!r}: must be in [0, 1) "
                               "(0 disables gating)")
@@ -49,6 +60,9 @@ class UsblTightAiding:
                               "aiding usbl_tight supports noise_model = 'independent'")
         # rows of [ranges; rdoa] = D_full @ ranges
         self.rows = np.vstack([np.eye(len(self.receivers_b)), geometry.difference_matrix(len(self.receivers_b))])
+        # The fused rows of [ranges; rdoa]: all of them, or the ranges alone.
+        self.keep = np.arange(self.rows.shape[0] if measurements == "ranges+rdoa" else len(self.receivers_b))
+        self.rows, self.R = self.rows[self.keep], self.R[np.ix_(self.keep, self.keep)]
         self.gate = chi2.ppf(gate_probability, self.R.shape[0]) if gate_probability > 0.0 else np.inf
 
     def residual(self, ctx: StepContext) -> AidingResult | None:
@@ -62,7 +76,7 @@ class UsblTightAiding:
         nav = ctx.nav
         ranges = geometry.ranges(self.transponder_e, nav.pos_e, nav.mat_eb, self.receivers_b)
         h_pos, h_att = geometry.range_jacobians(self.transponder_e, nav.pos_e, nav.mat_eb, self.receivers_b)
-        measured = np.concatenate([data.values["range_m"][:, s], data.values["rdoa_m"][:, s]], axis=1)
+        measured = np.concatenate([data.values["range_m"][:, s], data.values["rdoa_m"][:, s]], axis=1)[:, self.keep]
         z = measured - ranges @ self.rows.T
         H = {"pos": self.rows @ h_pos, "att": self.rows @ h_att}
         valid &= np.all(np.isfinite(z), axis=1)

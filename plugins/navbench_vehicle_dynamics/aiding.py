@@ -88,10 +88,18 @@ def plant_jacobians(plant, vel_b, omega_b, mat_eb, fctrl):
     return f_v, f_w, jac
 
 
-#: Model-error tuning of the ``vd-*`` strategies (docs/decisions.md, "Model-error tuning"): R sd of z_v's model error
-#: (m/s²) and the PSD of ω̂'s model error ((rad/s²)²/Hz). Also the default of the settling phase's looser values.
-DEFAULT_ACCEL_MODEL_SD_MPS2 = 1.0
-DEFAULT_OMEGA_MODEL_PSD = 1e-2
+#: The model-error noise is one family with one scale s: R sd of z_v's model error ``accel_model_sd_mps2 = s`` (m/s²)
+#: and the PSD of ω̂'s model error ``omega_model_psd = OMEGA_PSD_PER_ACCEL_VAR · s²`` ((rad/s²)²/Hz). The ratio is the
+#: one docs/decisions.md derives for the current's effect (a 0.055 m/s² z_v bias beside a 0.02 rad/s² ω̇ bias).
+OMEGA_PSD_PER_ACCEL_VAR = 1e-2
+#: The paper strategies' s (``vd-l0`` … ``vd-l3``; docs/decisions.md, "The paper's VD noise"): the smallest s of the
+#: √2 grid of ``benchmarks/vd-noise-rule.toml`` at which no run of any level is lost. Also the source's default.
+PAPER_ACCEL_MODEL_SD_MPS2 = 0.2
+PAPER_OMEGA_MODEL_PSD = OMEGA_PSD_PER_ACCEL_VAR * PAPER_ACCEL_MODEL_SD_MPS2**2
+#: navbench's robust tuning, inflated for the unknown current (the ``vd-l*-inflated`` strategies; docs/decisions.md,
+#: "Model-error tuning"). Also the default of the settling phase's looser values.
+INFLATED_ACCEL_MODEL_SD_MPS2 = 1.0
+INFLATED_OMEGA_MODEL_PSD = OMEGA_PSD_PER_ACCEL_VAR * INFLATED_ACCEL_MODEL_SD_MPS2**2
 
 #: Horizontal current (north, east) into e: ``c_e = E c``.
 _E_HORIZONTAL = np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])
@@ -131,16 +139,16 @@ class VehicleDynamicsAiding:
         level: int | float = 1,
         plant: str = "",
         actuators: str = "actuators",
-        omega_model_psd: float = DEFAULT_OMEGA_MODEL_PSD,
-        accel_model_sd_mps2: float = DEFAULT_ACCEL_MODEL_SD_MPS2,
+        omega_model_psd: float = PAPER_OMEGA_MODEL_PSD,
+        accel_model_sd_mps2: float = PAPER_ACCEL_MODEL_SD_MPS2,
         initial_omega_sd_dps: float = 1.0,
         cross_covariance: bool = True,
         estimate_current: bool = False,
         current_sd_mps: float = 0.2,
         current_walk_psd: float = 1e-5,
         settle_s: float = 0.0,
-        settle_accel_sd_mps2: float = DEFAULT_ACCEL_MODEL_SD_MPS2,
-        settle_omega_psd: float = DEFAULT_OMEGA_MODEL_PSD,
+        settle_accel_sd_mps2: float = INFLATED_ACCEL_MODEL_SD_MPS2,
+        settle_omega_psd: float = INFLATED_OMEGA_MODEL_PSD,
         name: str = "vehicle_dynamics",
     ):
         if isinstance(level, bool) or not isinstance(level, (int, float)):
