@@ -682,6 +682,9 @@ def headline_table(runs, summaries: Mapping[str, CellSummary], cells: Mapping[st
     return pd.DataFrame(rows)
 
 
+#: The columns of :func:`paired_table` and :func:`level_table`.
+PAIRED_COLUMNS = ("cell", "strategy", "baseline", "metric", "column", "unit", "runs", "mean_cell", "mean_baseline",
+                  "mean_difference", "ci_low", "ci_high", "significant")
 #: Per-run metrics compared on identical draws: column → (label, unit).
 PAIRED_METRICS: Mapping[str, tuple[str, str]] = {
     "pos_rms_m": ("position RMS", "m"),
@@ -693,6 +696,21 @@ PAIRED_METRICS: Mapping[str, tuple[str, str]] = {
     "drift_ne_outage2_m": ("outage 2 horizontal drift |Δδp_NE|", "m"),
     "drift_e_outage2_m": ("outage 2 y drift |Δδp_E|", "m"),
 }
+
+
+def _paired_rows_of(runs, cell: CellSummary, base: str, columns: Mapping[str, tuple[str, str]]) -> list[dict]:
+    """Per-run differences cell − ``base`` (a cell id) of ``columns`` (column → (label, unit)) present in ``runs``."""
+    present = [c for c in columns if c in runs]
+    a, b = _both_kept(runs, cell.id, base, present)
+    rows = []
+    for column in present:
+        mean, lo, hi = _paired(a[column].to_numpy(), b[column].to_numpy())
+        label, unit = columns[column]
+        rows.append({"cell": cell.id, "strategy": cell.strategy, "baseline": base, "metric": label,
+                     "column": column, "unit": unit, "runs": len(a), "mean_cell": float(a[column].mean()),
+                     "mean_baseline": float(b[column].mean()), "mean_difference": mean, "ci_low": lo,
+                     "ci_high": hi, "significant": bool(np.isfinite(lo) and (lo > 0 or hi < 0))})
+    return rows
 
 
 def paired_table(runs, summaries: Mapping[str, CellSummary], cells: Mapping[str, Mapping[str, Any]],
@@ -709,16 +727,33 @@ def paired_table(runs, summaries: Mapping[str, CellSummary], cells: Mapping[str,
         base = match_baseline(cell.id, cells, baseline)
         if base is None or base == cell.id:
             continue
-        columns = [c for c in PAIRED_METRICS if c in runs]
-        a, b = _both_kept(runs, cell.id, base, columns)
-        for column in columns:
-            mean, lo, hi = _paired(a[column].to_numpy(), b[column].to_numpy())
-            label, unit = PAIRED_METRICS[column]
-            rows.append({"cell": cell.id, "strategy": cell.strategy, "baseline": base, "metric": label,
-                         "column": column, "unit": unit, "runs": len(a), "mean_cell": float(a[column].mean()),
-                         "mean_baseline": float(b[column].mean()), "mean_difference": mean, "ci_low": lo,
-                         "ci_high": hi, "significant": bool(np.isfinite(lo) and (lo > 0 or hi < 0))})
+        rows += _paired_rows_of(runs, cell, base, PAIRED_METRICS)
     return pd.DataFrame(rows)
+
+
+def level_table(runs, summaries: Mapping[str, CellSummary], cells: Mapping[str, Mapping[str, Any]],
+                windows: Sequence[str] = ()):
+    """The paper's level ordering on identical draws: each paper VD cell of level 2 or 3 minus the level-1 cell.
+
+    The paper: levels 1–2 give 2.5x, level 3 1.5x (§VI), so level 3 should be worse than level 1. Columns as
+    :func:`paired_table` (``baseline`` is the level-1 cell), over the position and yaw RMS of the whole mission and of
+    each window in ``windows`` (phase names of :func:`navbench.metrics.scenario_windows`). Empty without a level-1
+    cell.
+    """
+    import pandas as pd
+
+    columns = {"pos_rms_m": ("position RMS", "m"), "yaw_rms_deg": ("yaw RMS", "deg")}
+    for name in windows:
+        columns[f"pos_rms_{name}_m"] = (f"position RMS, {name}", "m")
+        columns[f"yaw_rms_{name}_deg"] = (f"yaw RMS, {name}", "deg")
+    vd = [c for c in summaries.values() if c.is_vd and c.paper_filter and c.paper_level is not None]
+    rows = []
+    for reference in dict.fromkeys(c.strategy for c in vd if c.paper_level == 1):
+        for cell in vd:
+            base = match_baseline(cell.id, cells, reference)
+            if cell.paper_level in (2, 3) and base is not None:
+                rows += _paired_rows_of(runs, cell, base, columns)
+    return pd.DataFrame(rows, columns=list(PAIRED_COLUMNS))
 
 
 #: The per-window ratios of :func:`window_table`: runs-table column (``{w}``: the window's name) → (label, unit).
@@ -912,6 +947,7 @@ class Report:
     baseline: str = DEFAULT_BASELINE  #: the baseline strategy
     baselines: list[str] = field(default_factory=list)  #: every strategy the ratios are taken against
     windows: Any = None  #: :func:`window_table` (per-window ratios; empty without scenario phases)
+    levels: Any = None  #: :func:`level_table` (levels 2, 3 minus level 1 on the same draws)
 
     @property
     def n_differs(self) -> int:
@@ -993,6 +1029,7 @@ def build_report(results_dir: str | Path, out_dir: str | Path | None = None, *, 
     paired = paired_table(runs, summaries, manifest["cells"], baseline)
     phase_windows = metrics.scenario_windows(config["scenario"], settle_s)
     by_window = window_table(runs, paper_cells or summaries, manifest["cells"], baselines, phase_windows)
+    levels = level_table(runs, paper_cells, manifest["cells"], list(phase_windows))
     cells = cells_table(runs, summaries)
     lost = {row["cell"]: int(row["lost"]) for _, row in cells.iterrows() if row.get("lost", 0)}
     if lost:
@@ -1044,7 +1081,7 @@ def build_report(results_dir: str | Path, out_dir: str | Path | None = None, *, 
                 list(summaries.values()), entries, axis, fig_dir / f"sweep_{axis.name}_time.png", windows, baseline)
 
     files = []
-    tables = [("headline", headline), ("windows", by_window), ("paired", paired), ("cells", cells),
+    tables = [("headline", headline), ("windows", by_window), ("levels", levels), ("paired", paired), ("cells", cells),
               ("consistency", consistency),
               ("cost", cost), ("sessions", sessions)] + ([("sweep", sweep)] if sweep is not None else [])
     for name, table in tables:
@@ -1054,7 +1091,7 @@ def build_report(results_dir: str | Path, out_dir: str | Path | None = None, *, 
     (out / "provenance.json").write_text(json.dumps(prov, indent=1, default=str) + "\n")
     files.append(out / "provenance.json")
     report = Report(out, files, figures, headline, paired, cells, consistency, cost, sessions, prov, notes,
-                    baseline_cell, sweep, axes, list(paper_cells), baseline, baselines, by_window)
+                    baseline_cell, sweep, axes, list(paper_cells), baseline, baselines, by_window, levels)
     (out / "summary.md").write_text(render_markdown(report, manifest, windows, settle_s))
     (out / "index.html").write_text(render_html(report, manifest, windows, settle_s))
     files += [out / "summary.md", out / "index.html"]
@@ -1231,6 +1268,11 @@ WINDOW_INTRO = ("The same ratios over the scenario's phases (navbench.metrics.sc
                 "current, where the VD model is right up to its parameter errors, and from the current's onset to the "
                 "end, where the model, which knows no current, pulls the filter. Pooled RMS over the window's samples "
                 "and the runs, ratio with its 95 % paired bootstrap interval; windows.csv has every row.")
+
+
+LEVEL_INTRO = ("The paper: levels 1–2 give 2.5x lower position errors than the baseline, level 3 1.5x (§VI), so level "
+               "3 should be worse than level 1. Per-run difference level k − level 1 on the same draws, mean and 95 % "
+               "t-interval; levels.csv has every row.")
 
 
 def _paired_rows(paired) -> list[list[str]]:
@@ -1506,6 +1548,9 @@ def render_html(report: Report, manifest: Mapping[str, Any], windows: Mapping[st
         parts.append("<h2 id=\"windows\">Where the VD helps: ratios per mission phase</h2>"
                      f"<p class=\"small\">{_esc(WINDOW_INTRO)}</p>")
         parts.append(_html_table(WINDOW_HEADERS, window_rows, (False,) * 5 + (True,) * 5))
+    if report.levels is not None and len(report.levels):
+        parts.append(f"<h2 id=\"levels\">The paper's level ordering</h2><p class=\"small\">{_esc(LEVEL_INTRO)}</p>")
+        parts.append(_html_table(PAIRED_HEADERS, _paired_rows(report.levels), [False] * 4 + [True] * 4 + [False, True]))
     parts.append("<h2 id=\"figures\">Figures</h2>")
     window_text = ", ".join(f"[{a:g}, {b:g}] s" for a, b in windows.get("outages_s", [])) or "none"
     current = windows.get("current")
@@ -1591,6 +1636,9 @@ def render_markdown(report: Report, manifest: Mapping[str, Any], windows: Mappin
     if window_rows:
         lines += ["## Where the VD helps: ratios per mission phase", "", WINDOW_INTRO, "",
                   _md_table(WINDOW_HEADERS, window_rows), ""]
+    if report.levels is not None and len(report.levels):
+        lines += ["## The paper's level ordering", "", LEVEL_INTRO, "",
+                  _md_table(PAIRED_HEADERS, _paired_rows(report.levels)), ""]
     lines += ["## Figures", ""]
     for key, (fig_title, caption) in FIGURE_TEXT.items():
         if key in report.figures:

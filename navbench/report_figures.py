@@ -368,7 +368,7 @@ def plot_forest(headline, path: str | Path, threshold: float = 0.30, probability
     headline: :func:`navbench.report.headline_table` rows; the rows with a finite, non-zero paper number are drawn
     (the zero-divergence checks are counted apart, not drawn). The point is navbench's value over the paper's, the bar
     its 95 % interval over the paper's value where it has one (ratios), the grey band ±``threshold``. One colour per
-    baseline the row's ratio is taken against (black: a row of a baseline itself).
+    baseline the row's ratio is taken against (black: a cell's own number, not a ratio).
     """
     rows = headline[np.isfinite(headline["paper"].astype(float)) & (headline["paper"].astype(float) != 0.0)]
     n = max(len(rows), 1)
@@ -384,7 +384,7 @@ def plot_forest(headline, path: str | Path, threshold: float = 0.30, probability
         paper = float(row["paper"])
         value = float(row["navbench"]) / paper
         color = palette.get(row["baseline"], BASELINE_COLOR)
-        legend = f"ratio against {row['baseline']}" if row["baseline"] else "a baseline's own number"
+        legend = f"ratio against {row['baseline']}" if row["baseline"] else "a cell's own number"
         lo, hi = float(row["ci_low"]) / paper, float(row["ci_high"]) / paper
         err = None
         if np.isfinite(lo) and np.isfinite(hi) and lo > 0:

@@ -501,7 +501,7 @@ def test_swept_outage_windows_and_paper_levels():
 
 def test_sweep_report_renders_in_chromium(sweep_report, tmp_path):
     probe, console = render(sweep_report.out_dir / "index.html", tmp_path)
-    assert probe["total"] == len(sweep_report.figures) == 15
+    assert probe["total"] == len(sweep_report.figures) == 16  # the forest plot + 15
     assert probe["loaded"] == probe["total"], probe
     assert probe["errors"] == [] and console == []
 
