@@ -10,6 +10,9 @@ Definitions (documented in docs/results.md, used by ``runs.parquet`` and the rep
   current and from its onset to the end): ``pos_rms_<w>_m``, ``vel_rms_<w>_mps``, ``att_rms_<w>_deg`` (norm of the
   attitude-error vector δλ), ``roll/pitch/yaw_rms_<w>_deg`` and ``nees_mean_<w>``, the same definitions as above over
   the samples with ``t0 <= t <= t1``.
+* ``nees_coverage``: per run, the share of its NEES samples after settling inside the single-sample χ²(dof) 95 %
+  band (≈ 0.95 for a consistent filter, whatever the run count); ``nis_mean_<source>`` (Σ NIS / Σ dof over the run's
+  updates after settling, ≈ 1 if consistent) and ``nis_coverage_<source>`` likewise for each aiding source.
 * ``nees_mean``: per run, the time mean of its NEES over ``t >= settle_s``; ``lost``: a run not flagged diverged
   whose ``nees_mean`` exceeds :data:`LOST_NEES_FACTOR` times the number of states — errors of ~10σ on average while
   P stays finite (a filter that has lost track without going numerically bad, which the divergence screen cannot
@@ -129,6 +132,25 @@ def _time_mean(values: np.ndarray, time_s: np.ndarray, t0: float, t1: float = np
         return np.nanmean(sub, axis=1)
 
 
+def _inside_band(stat: np.ndarray, dof: np.ndarray, probability: float = 0.95) -> tuple[np.ndarray, np.ndarray]:
+    """Which samples (dof > 0, finite) lie inside their single-sample χ²(dof) band: ``(inside, used)``, both bool."""
+    stat = np.asarray(stat, dtype=float)
+    dof = np.broadcast_to(np.asarray(dof, dtype=float), stat.shape)
+    used = (dof > 0) & np.isfinite(stat) & np.isfinite(dof)
+    safe = np.where(used, dof, 1.0)
+    alpha = 1.0 - probability
+    inside = used & (stat >= chi2.ppf(alpha / 2, safe)) & (stat <= chi2.ppf(1 - alpha / 2, safe))
+    return inside, used
+
+
+def _row_coverage(stat: np.ndarray, dof: np.ndarray, probability: float = 0.95) -> np.ndarray:
+    """Per run, the share of its samples inside the χ²(dof) band: (N, T), (N, T) → (N,), NaN for a run without any."""
+    inside, used = _inside_band(stat, dof, probability)
+    n = used.sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(n > 0, inside.sum(axis=1) / np.maximum(n, 1), np.nan)
+
+
 def run_summary(ds, outages_s: list[list[float]], settle_s: float = 30.0,
                 windows: dict[str, tuple[float, float]] | None = None):
     """One row per run of a cell dataset: the ``runs.parquet`` columns (see module docstring). → pandas.DataFrame.
@@ -158,6 +180,21 @@ def run_summary(ds, outages_s: list[list[float]], settle_s: float = 30.0,
     table["nees_mean"] = _time_mean(nees, time_s, settle_s)
     dof = float(ds.attrs.get("nees_dof", np.nan))
     table["lost"] = ~table["diverged"] & (table["nees_mean"] > LOST_NEES_FACTOR * dof)
+    # Run-count-free consistency per run: the share of its NEES samples in the χ²(dof) band, and per source the
+    # ratio Σ NIS / Σ dof and the share of its updates in their band (docs/results.md).
+    settled = time_mask(time_s, settle_s)
+    table["nees_coverage"] = _row_coverage(nees[:, settled], np.full(nees[:, settled].shape, dof))
+    for name in ds.data_vars:
+        if name.startswith("nis_") and not name.startswith("nis_dof_") and f"nis_dof_{name[4:]}" in ds:
+            source = name[len("nis_"):]
+            nis_s = ds[name].values[:, settled].astype(float)
+            dof_s = ds[f"nis_dof_{source}"].values[:, settled].astype(float)
+            used = (dof_s > 0) & np.isfinite(nis_s)
+            total = np.where(used, dof_s, 0.0).sum(axis=1)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                table[f"nis_mean_{source}"] = np.where(total > 0, np.where(used, nis_s, 0.0).sum(axis=1) / total,
+                                                       np.nan)
+            table[f"nis_coverage_{source}"] = _row_coverage(nis_s, dof_s)
     att_err = ds["att_err"].values if "att_err" in ds else None
     for name, (t0, t1) in (windows or {}).items():
         table[f"pos_rms_{name}_m"] = run_rms(pos_err, time_s, t0, t1)
@@ -259,3 +296,66 @@ def paired_rms_ratio(a: np.ndarray, b: np.ndarray, probability: float = 0.95, n_
     alpha = 1.0 - probability
     lo, hi = np.quantile(boot, [alpha / 2, 1 - alpha / 2])
     return ratio, float(lo), float(hi)
+
+
+# -- consistency figures that do not depend on the run count (issue #12) -----------------------------------------------
+
+def average_nees(nees: np.ndarray, dof: int, time_s: np.ndarray, t0: float, t1: float = np.inf,
+                 exclude: np.ndarray | None = None, probability: float = 0.95) -> tuple[float, float, float]:
+    """ANEES/dof over ``t0 <= t <= t1``: the time-and-run mean of NEES over its state count, and its interval.
+
+    nees: (N, T). Each run's time mean is one sample (runs are independent; samples within a run are not), so the
+    interval is the Student-t interval of the N per-run means, divided by ``dof``. A consistent filter gives 1, and
+    more runs narrow the interval around the same value (unlike the share of time in the run-average band, whose
+    band narrows as runs grow). Returns ``(mean, low, high)``; NaN bounds for fewer than 2 runs.
+    """
+    keep = np.ones(nees.shape[0], bool) if exclude is None else ~np.asarray(exclude, bool)
+    per_run = _time_mean(np.asarray(nees, dtype=float)[keep], time_s, t0, t1) / float(dof)
+    per_run = per_run[np.isfinite(per_run)]
+    if per_run.size == 0:
+        return float("nan"), float("nan"), float("nan")
+    mean = float(np.mean(per_run))
+    if per_run.size < 2:
+        return mean, float("nan"), float("nan")
+    half = student_t.ppf(0.5 + probability / 2, per_run.size - 1) * np.std(per_run, ddof=1) / np.sqrt(per_run.size)
+    return mean, mean - half, mean + half
+
+
+def sample_coverage(stat: np.ndarray, dof, time_s: np.ndarray, t0: float, t1: float = np.inf,
+                    exclude: np.ndarray | None = None, probability: float = 0.95) -> float:
+    """Share of the (run, time) samples of a NEES or NIS that lie in the single-sample χ²(dof) band.
+
+    stat: (N, T); dof: an int (NEES) or an (N, T) array (NIS: 0 where the source did not update, left out). Each
+    sample of a consistent filter is χ²(dof), so the share is ≈ ``probability`` whatever the run count and however
+    correlated the samples are in time. (The per-run time average has no usable χ² band: its samples are correlated
+    over tens of seconds, so a band built as if they were independent is far too narrow.)
+    """
+    stat = np.asarray(stat, dtype=float)
+    dof = np.broadcast_to(np.asarray(dof, dtype=float), stat.shape)
+    keep = np.ones(stat.shape[0], bool) if exclude is None else ~np.asarray(exclude, bool)
+    window = time_mask(time_s, t0, t1)
+    inside, used = _inside_band(stat[keep][:, window], dof[keep][:, window], probability)
+    return float(inside.sum() / used.sum()) if np.any(used) else float("nan")
+
+
+def average_nis(nis: np.ndarray, dof: np.ndarray, time_s: np.ndarray, t0: float, t1: float = np.inf,
+                exclude: np.ndarray | None = None, probability: float = 0.95) -> tuple[float, float, float]:
+    """ANIS/dof over ``t0 <= t <= t1``: Σ NIS / Σ dof over the updates, with the t-interval of the per-run ratios.
+
+    nis, dof: (N, T), dof 0 where the source did not update. Returns ``(mean, low, high)`` (NaN without updates).
+    """
+    nis = np.asarray(nis, dtype=float)
+    dof = np.asarray(dof, dtype=float)
+    keep = np.ones(nis.shape[0], bool) if exclude is None else ~np.asarray(exclude, bool)
+    window = time_mask(time_s, t0, t1)
+    s, d = nis[keep][:, window], dof[keep][:, window]
+    used = (d > 0) & np.isfinite(s)
+    total_dof = np.where(used, d, 0.0).sum(axis=1)
+    if not np.any(total_dof > 0):
+        return float("nan"), float("nan"), float("nan")
+    mean = float(np.where(used, s, 0.0).sum() / total_dof.sum())
+    ratios = np.where(used, s, 0.0).sum(axis=1)[total_dof > 0] / total_dof[total_dof > 0]
+    if ratios.size < 2:
+        return mean, float("nan"), float("nan")
+    half = student_t.ppf(0.5 + probability / 2, ratios.size - 1) * np.std(ratios, ddof=1) / np.sqrt(ratios.size)
+    return mean, mean - half, mean + half

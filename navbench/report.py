@@ -224,11 +224,14 @@ def window_drifts(pos_err: np.ndarray, time_s: np.ndarray, outages_s: Sequence[S
 
 def summarize_cell(ds, settle_s: float, outages_s: Sequence[Sequence[float]],
                    probability: float = PROBABILITY,
-                   named_windows: Mapping[str, Sequence[float]] | None = None) -> CellSummary:
+                   named_windows: Mapping[str, Sequence[float]] | None = None,
+                   phases: Mapping[str, Sequence[float]] | None = None) -> CellSummary:
     """Reduce one cell dataset (``navbench.store.open_cell``) to a :class:`CellSummary`.
 
     outages_s: the cell's own USBL outages ``[[t0, t1], ...]`` (s; :func:`cell_outages`), over which the per-run
-    drifts are taken · named_windows: more drift windows (see :func:`window_drifts`), e.g. a swept outage.
+    drifts are taken · named_windows: more drift windows (see :func:`window_drifts`), e.g. a swept outage ·
+    phases: the mission phases ``name → (t0, t1)`` (:func:`navbench.metrics.scenario_windows`) over which the
+    run-count-free consistency figures are taken too.
     """
     time_s = ds["time"].values
     diverged = ds["diverged"].values.astype(bool)
@@ -244,9 +247,23 @@ def summarize_cell(ds, settle_s: float, outages_s: Sequence[Sequence[float]],
     nees = (np.nanmean(ds["nees"].values[~diverged].astype(float), axis=0) if n_used
             else np.full(time_s.shape, np.nan))
     nees_band = metrics.nees_bounds(nees_dof, max(n_used, 1), probability)
+    windows = {"after_settle": (settle_s, np.inf), **dict(phases or {})}
+
+    def run_count_free(stat, dof) -> dict[str, Any]:
+        """ANEES/dof (or ANIS/dof) with its interval, and the sample coverage, per window (issue #12)."""
+        out = {}
+        for name, (t0, t1) in windows.items():
+            if np.ndim(dof) == 0:
+                out[f"average:{name}"] = metrics.average_nees(stat, dof, time_s, t0, t1, diverged, probability)
+            else:
+                out[f"average:{name}"] = metrics.average_nis(stat, dof, time_s, t0, t1, diverged, probability)
+            out[f"coverage:{name}"] = metrics.sample_coverage(stat, dof, time_s, t0, t1, diverged, probability)
+        return out
+
     consistency = {"nees": {
         "all": metrics.fraction_within(nees, nees_band),
         "after_settle": metrics.fraction_within(nees[settled], nees_band),
+        **(run_count_free(ds["nees"].values, nees_dof) if nees_dof else {}),
     }}
     nis, nis_dof, gated = {}, {}, {}
     for name in ds.data_vars:
@@ -261,6 +278,7 @@ def summarize_cell(ds, settle_s: float, outages_s: Sequence[Sequence[float]],
         consistency[f"nis_{source}"] = {
             "all": metrics.fraction_within_band(avg, lo, hi),
             "after_settle": metrics.fraction_within_band(avg[settled], lo[settled], hi[settled]),
+            **run_count_free(ds[name].values, dof),
         }
         if f"gated_{source}" in ds:
             gated[source] = int(ds[f"gated_{source}"].values.sum())
@@ -843,10 +861,17 @@ def consistency_table(summaries: Mapping[str, CellSummary], settle_s: float):
                 band = f"[{np.nanmedian(lo):.3g}, {np.nanmedian(hi):.3g}] (median)" if np.any(np.isfinite(lo)) \
                     else "-"
             after = (cell.time_s >= settle_s) & np.isfinite(values)
-            rows.append({"cell": cell.id, "statistic": stat, "dof": dof, "runs": cell.n_used, "band": band,
-                         "mean_after_settle": float(np.mean(values[after])) if np.any(after) else np.nan,
-                         "in_band_all": fractions["all"], "in_band_after_settle": fractions["after_settle"],
-                         "gated": cell.gated.get(stat[len("nis_"):], 0) if stat != "nees" else 0})
+            row = {"cell": cell.id, "statistic": stat, "dof": dof, "runs": cell.n_used, "band": band,
+                   "mean_after_settle": float(np.mean(values[after])) if np.any(after) else np.nan,
+                   "in_band_all": fractions["all"], "in_band_after_settle": fractions["after_settle"],
+                   "gated": cell.gated.get(stat[len("nis_"):], 0) if stat != "nees" else 0}
+            for key, value in fractions.items():  # the run-count-free figures, per window
+                kind, _, window = key.partition(":")
+                if kind == "average":
+                    row[f"avg_dof_{window}"], row[f"avg_dof_{window}_low"], row[f"avg_dof_{window}_high"] = value
+                elif kind == "coverage":
+                    row[f"coverage_{window}"] = value
+            rows.append(row)
     return pd.DataFrame(rows)
 
 
@@ -1008,7 +1033,8 @@ def build_report(results_dir: str | Path, out_dir: str | Path | None = None, *, 
         entry = manifest["cells"][cid]
         # Each cell's own outages (an outage sweep changes them), plus the swept outage of each outage sweep.
         named = {a.drift_key: a.cell_window(entry) for a in axes if a.cell_window(entry) is not None}
-        summaries[cid] = summarize_cell(ds, settle_s, cell_outages(config, entry), named_windows=named)
+        summaries[cid] = summarize_cell(ds, settle_s, cell_outages(config, entry), named_windows=named,
+                                        phases=metrics.scenario_windows(cell_scenario(config, entry), settle_s))
         del ds  # one cell's dataset in memory at a time
     if not any(c.strategy == baseline for c in summaries.values()):
         notes.append(f"No complete {baseline!r} cell: no ratios or paired comparisons against it.")
@@ -1290,14 +1316,39 @@ def _cells_rows(cells) -> tuple[list[str], list[list[str]]]:
     return headers, [[fmt(v) if not isinstance(v, str) else v for v in row] for row in cells.itertuples(index=False)]
 
 
+def _consistency_windows(consistency) -> list[str]:
+    """The windows of the run-count-free columns (``avg_dof_<w>``), ``after_settle`` first."""
+    return [c[len("avg_dof_"):] for c in consistency.columns
+            if c.startswith("avg_dof_") and not c.endswith(("_low", "_high"))]
+
+
+def _consistency_headers(consistency) -> tuple[str, ...]:
+    extra = []
+    for w in _consistency_windows(consistency):
+        label = "t ≥ settle" if w == "after_settle" else w
+        extra += [f"ANEES or ANIS / dof [95 %], {label}", f"sample coverage, {label}"]
+    return ("cell", "statistic", "dof", "runs", *extra, "run average in its band (t ≥ settle)", "gated residuals")
+
+
 def _consistency_rows(consistency) -> list[list[str]]:
-    return [[r["cell"], r["statistic"], r["dof"], r["runs"], r["band"], fmt(r["mean_after_settle"]),
-             fmt(r["in_band_all"], 2), fmt(r["in_band_after_settle"], 2), r["gated"]]
-            for r in consistency.to_dict("records")]
+    rows = []
+    for r in consistency.to_dict("records"):
+        extra = []
+        for w in _consistency_windows(consistency):
+            mean, lo, hi = r.get(f"avg_dof_{w}"), r.get(f"avg_dof_{w}_low"), r.get(f"avg_dof_{w}_high")
+            extra += [_interval_text(mean, lo, hi) if mean is not None else "–",
+                      fmt(r.get(f"coverage_{w}"), 2)]
+        rows.append([r["cell"], r["statistic"], r["dof"], r["runs"], *extra, fmt(r["in_band_after_settle"], 2),
+                     r["gated"]])
+    return rows
 
 
-CONSISTENCY_HEADERS = ("cell", "statistic", "dof", "runs", "95 % band of the run average", "mean after settle",
-                       "in band (all t)", "in band (t ≥ settle)", "gated residuals")
+CONSISTENCY_INTRO = (
+    "Figures that mean the same at 50 and 300 runs (docs/results.md): ANEES/dof is the time-and-run mean of the NEES "
+    "over its state count (ANIS/dof: Σ NIS / Σ dof), ≈ 1 if consistent, with the t-interval over runs; the sample "
+    "coverage is the share of (run, time) samples inside the single-sample 95 % χ² band, ≈ 0.95 if consistent. "
+    "Kept for comparison: the share of time the run-averaged statistic lies in its band for this run count, whose "
+    "band narrows as runs grow.")
 
 
 def _cost_rows(cost) -> list[list[str]]:
@@ -1592,8 +1643,10 @@ def render_html(report: Report, manifest: Mapping[str, Any], windows: Mapping[st
     parts.append("<h2 id=\"consistency\">Consistency (NEES, NIS)</h2><p class=\"small muted\">Fraction of output "
                  "samples at which the run-averaged statistic lies inside its two-sided 95 % chi-square band "
                  "(about 0.95 for a consistent filter).</p>")
-    parts.append(_html_table(CONSISTENCY_HEADERS, _consistency_rows(report.consistency),
-                             (False, False, True, True, False, True, True, True, True)))
+    headers = _consistency_headers(report.consistency)
+    parts.append(f"<p class=\"small\">{_esc(CONSISTENCY_INTRO)}</p>")
+    parts.append(_html_table(headers, _consistency_rows(report.consistency),
+                             (False, False) + (True,) * (len(headers) - 2)))
 
     parts.append("<h2 id=\"cost\">Compute cost</h2><p class=\"small muted\">Compute time is the sum of the work "
                  "units' time (all workers); wall time is per session. Peak memory is shown where the store "
@@ -1659,8 +1712,8 @@ def render_markdown(report: Report, manifest: Mapping[str, Any], windows: Mappin
     lines += ["## Per-cell metrics", "", _md_table(headers, rows), ""]
     lines += ["## Paired comparisons on identical noise draws", "", _md_table(PAIRED_HEADERS,
                                                                               _paired_rows(report.paired)), ""]
-    lines += ["## Consistency (NEES, NIS)", "", _md_table(CONSISTENCY_HEADERS,
-                                                          _consistency_rows(report.consistency)), ""]
+    lines += ["## Consistency (NEES, NIS)", "", CONSISTENCY_INTRO, "",
+              _md_table(_consistency_headers(report.consistency), _consistency_rows(report.consistency)), ""]
     lines += ["## Compute cost", "", _md_table(COST_HEADERS, _cost_rows(report.cost)), "",
               _md_table(SESSION_HEADERS, _session_rows(report.sessions)), ""]
     prov = report.provenance

@@ -211,3 +211,67 @@ def test_per_window_columns_by_hand():
     np.testing.assert_allclose(table["nees_mean_b"], np.mean([5, 6, 7, 8, 9, 10]), rtol=1e-12)
     # Without windows there are no per-window columns (a scenario without phases).
     assert not any("_a_" in c or c.endswith("_a") for c in run_summary(ds, [], settle_s=0.0).columns)
+
+
+def _kalman_nees(n_runs: int, n_steps: int, r_filter_scale: float, seed: int):
+    """NEES and NIS of a batched 2-state constant-velocity Kalman filter on its own model (positions measured).
+
+    ``r_filter_scale`` = 1: the filter's R is the truth's (consistent); < 1: the filter trusts the measurements too
+    much (overconfident). Returns nees (N, T), nis (N, T), time (T,).
+    """
+    rng = np.random.default_rng(seed)
+    dt, q, r = 0.1, 0.05, 0.5
+    F = np.array([[1.0, dt], [0.0, 1.0]])
+    Q = q * np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]])
+    H = np.array([[1.0, 0.0]])
+    P0 = np.diag([1.0, 0.1])
+    x = rng.multivariate_normal(np.zeros(2), P0, size=n_runs)  # truth; the estimate starts at 0 with P0
+    xh = np.zeros((n_runs, 2))
+    P = P0.copy()
+    chol_q = np.linalg.cholesky(Q)
+    nees, nis = np.empty((n_runs, n_steps)), np.empty((n_runs, n_steps))
+    for k in range(n_steps):
+        x = x @ F.T + rng.normal(size=(n_runs, 2)) @ chol_q.T
+        z = x[:, :1] + np.sqrt(r) * rng.normal(size=(n_runs, 1))
+        xh = xh @ F.T
+        P = F @ P @ F.T + Q
+        S = H @ P @ H.T + r * r_filter_scale
+        K = P @ H.T / S
+        innov = z - xh @ H.T
+        nis[:, k] = innov[:, 0] ** 2 / S[0, 0]
+        xh = xh + innov @ K.T
+        P = (np.eye(2) - K @ H) @ P
+        e = xh - x
+        nees[:, k] = np.einsum("ni,ij,nj->n", e, np.linalg.inv(P), e)
+    return nees, nis, np.arange(n_steps) * dt
+
+
+def test_anees_and_coverage_of_a_consistent_filter():
+    """A filter fed its own model: ANEES/dof → 1 inside its interval and sample coverage → 95 %, at 50 and 300 runs
+    alike (the figures mean the same whatever the run count)."""
+    for n_runs, seed in ((50, 1), (300, 2)):
+        nees, nis, time_s = _kalman_nees(n_runs, 400, 1.0, seed)
+        mean, lo, hi = metrics.average_nees(nees, 2, time_s, 5.0)
+        assert lo <= 1.0 <= hi and abs(mean - 1.0) < 0.1, (n_runs, mean, lo, hi)
+        # 400 x n_runs samples: the share's sampling error is well under 1 % even with time correlation.
+        assert abs(metrics.sample_coverage(nees, 2, time_s, 5.0) - 0.95) < 0.015
+        dof = np.ones_like(nis)
+        mean, lo, hi = metrics.average_nis(nis, dof, time_s, 5.0)
+        assert lo <= 1.0 <= hi
+        assert abs(metrics.sample_coverage(nis, dof, time_s, 5.0) - 0.95) < 0.015
+
+
+def test_anees_and_coverage_see_an_overconfident_filter():
+    """R 10x too small: ANEES/dof well above 1 with an interval excluding 1, and coverage well below 95 %."""
+    nees, nis, time_s = _kalman_nees(100, 400, 0.1, 3)
+    mean, lo, hi = metrics.average_nees(nees, 2, time_s, 5.0)
+    assert lo > 1.5 and mean > 2.0
+    assert metrics.sample_coverage(nees, 2, time_s, 5.0) < 0.85
+    dof = np.ones_like(nis)
+    assert metrics.average_nis(nis, dof, time_s, 5.0)[1] > 2.0
+    assert metrics.sample_coverage(nis, dof, time_s, 5.0) < 0.7
+    # Runs left out and windows: only the kept runs and the samples inside [t0, t1] count.
+    exclude = np.zeros(100, bool)
+    exclude[:50] = True
+    half = metrics.average_nees(nees, 2, time_s, 5.0, 20.0, exclude=exclude)[0]
+    assert half == pytest.approx(np.mean(nees[50:, (time_s >= 5.0) & (time_s <= 20.0)]) / 2, rel=1e-12)
