@@ -54,6 +54,7 @@ a gate.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
@@ -854,10 +855,16 @@ def _model_runs(model: ErrorModel, runs: slice, n_runs: int) -> ErrorModel:
 
 
 def _result_runs(result: AidingResult, runs: slice, n_runs: int) -> AidingResult:
-    """The chunk ``runs`` of an aiding result (every field is batched)."""
+    """The chunk ``runs`` of an aiding result: the batched fields sliced, every other field (``gate``) kept.
+
+    ``dataclasses.replace`` rather than a new AidingResult field by field, so that a field added to the protocol is
+    carried into the chunks without this function knowing it (a rebuilt result once dropped ``gate``: above 128 runs
+    the numpy backend silently stopped gating).
+    """
     if runs == slice(0, n_runs):
         return result
-    return AidingResult(
+    return dataclasses.replace(
+        result,
         z=result.z[runs],
         H={k: v[runs] for k, v in result.H.items()},
         R=np.broadcast_to(result.R, (n_runs,) + np.shape(result.R)[-2:])[runs],

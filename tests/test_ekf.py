@@ -545,6 +545,24 @@ def test_chi_square_gate_rejects_only_the_outlier():
     np.testing.assert_allclose(gated_filter.x[keep], plain.x[keep], rtol=0, atol=1e-15)
 
 
+@pytest.mark.usefixtures("backend")
+@pytest.mark.parametrize("n_runs", [100, 300])
+def test_the_gate_holds_for_every_run_count(n_runs):
+    """The probe of issue #14: gate 10, z = 100 in every run. Every run is gated, at 100 runs (one numpy chunk) and
+    at 300 (three chunks of the numpy backend, whose chunk results once lost the gate)."""
+    from navbench.ekf import ErrorStateEKF
+    from navbench.protocols import AidingResult, ErrorLayout
+
+    layout = ErrorLayout((("pos", 3),))
+    P0 = np.broadcast_to(np.eye(3), (n_runs, 3, 3)).copy()
+    H = {"pos": np.broadcast_to(np.eye(3), (n_runs, 3, 3))}
+    R = np.broadcast_to(np.eye(3), (n_runs, 3, 3))
+    ekf = ErrorStateEKF(layout, P0)
+    stats = ekf.update(AidingResult(z=np.full((n_runs, 3), 100.0), H=H, R=R, valid=np.ones(n_runs, bool), gate=10.0))
+    assert stats.gated.all() and not stats.applied.any()
+    np.testing.assert_array_equal(ekf.P, P0)
+
+
 # ---------------------------------------------------------------------------------------------------------------
 # Backends: the numba kernels against the numpy reference path
 # ---------------------------------------------------------------------------------------------------------------
