@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Set everything up and run the paper reproduction: the Morgado et al. (2014) Monte Carlo matrix
-# (unaided, vd-l1, vd-l2, vd-l3; 300 runs each) on all local cores, then its report when the report command exists.
+# (unaided, unaided-calibrated, vd-l1, vd-l2, vd-l3; 300 runs each) on all local cores, then its report.
 # Results go to results/morgado2014/ (override with OUT=...). Extra arguments go to 'navbench matrix'
 # (e.g. --runs 50, --executor dask). An interrupted run resumes where it stopped.
 set -euo pipefail
