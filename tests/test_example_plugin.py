@@ -165,8 +165,9 @@ def test_depth_gauge_bounds_the_down_error(matrix_dir, first_party, with_depth):
     # elevation of the line of sight (6 mm RDOA noise over a 0.3 m baseline: ~0.02 rad per fix, metres at 200 m), so the
     # unaided (and vd-l1) down error stays at metres after the 5 m initial error. The gauge observes δp_d directly with
     # σ = 0.05 m at 5 Hz, so the filter holds it at the gauge's noise level or below. Measured (seed 7, 4 runs):
-    # 3.5 m (unaided) and 0.71 m (vd-l1) without, 0.013-0.021 m per run with depth; the bounds below (0.1 m = 2σ of
-    # one gauge sample, per run, and a tenfold reduction of the cell RMS) leave margins of about 5x and 4x.
+    # 3.5 m (unaided) and 2.2 m (vd-l1, the paper's VD noise) without, 0.011-0.033 m per run with depth; the bounds
+    # below (0.1 m = 2σ of one gauge sample, per run, and a tenfold reduction of the cell RMS) leave margins of 3x or
+    # more.
     a, b = open_cell(matrix_dir, first_party), open_cell(matrix_dir, with_depth)
     settled = a.time.values >= SETTLE_S  # the initial transient is not what the gauge is for
     down_a = a["pos_err"].values[:, settled, 2].astype(float)
