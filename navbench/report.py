@@ -1449,7 +1449,7 @@ def explanations(report: Report) -> list[str]:
         if len(rows):
             drifts[strategy] = float(rows["navbench"].iloc[0])
     if drifts:
-        said = "; ".join(f"'{b}' {v:.3g} m" for b, v in drifts.items())
+        said = "; ".join(f"'{b}' {v:.4g} m" for b, v in drifts.items())
         out.append(
             f"The baseline's second-outage y drift sets the scale of every ratio: {said}, where the paper reports "
             "17.62 m. 'unaided' is matched to the simulated sensors; a baseline named '-calibrated' makes one "
@@ -1463,17 +1463,17 @@ def explanations(report: Report) -> list[str]:
     if yaw:
         out.append(
             f"The VD filters' yaw RMS is {_span(yaw)} deg, against the paper's ≈ 0.04 deg. The one-change experiments "
-            "behind it (the VD model-error noise, the geomagnetic field) are in docs/results-morgado2014.md.")
+            "behind the difference (the initial errors, the VD model-error noise) are in docs/results-morgado2014.md.")
     win = report.windows
     if win is not None and len(win):
         pos = win[(win["metric"] == "position RMS") & win["cell"].isin(vd_cells)]
-        for window in dict.fromkeys(pos["window"]):
-            part = pos[pos["window"] == window]
+        spans = [f"{_span(part['ratio'].tolist())} over '{window}' ([{part['t0_s'].iloc[0]:g}, "
+                 f"{part['t1_s'].iloc[0]:g}] s)" for window, part in pos.groupby("window", sort=False)]
+        if spans:
             out.append(
-                f"Over the window '{window}' ([{part['t0_s'].iloc[0]:g}, {part['t1_s'].iloc[0]:g}] s) the "
-                f"baseline/VD position RMS ratio is {_span(part['ratio'].tolist())} (each baseline, each level; "
-                "the table 'Where the VD helps'). The embedded model knows no current (paper §V-B), so the ratio "
-                "falls once the current acts.")
+                f"The baseline/VD position RMS ratio is {' and '.join(spans)}, over every baseline and level (the "
+                "table 'Where the VD helps'). The embedded model knows no current (paper §V-B), so the ratio falls "
+                "once the current acts.")
     vd_drift = [v for v in (_headline_value(report, "outage 2 y drift", c) for c in vd_cells) if np.isfinite(v)]
     if vd_drift:
         out.append(

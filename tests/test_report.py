@@ -245,7 +245,7 @@ def test_differences_are_explained_with_this_reports_numbers(report_dir):
     drift = float(row(table, "outage 2 y drift", "unaided")["navbench"])
     summary = (report_dir / "summary.md").read_text(encoding="utf-8")
     section = summary.split("### Why navbench differs from the paper where it does", 1)[1].split("## Figures", 1)[0]
-    assert f"'unaided' {drift:.3g} m, where the paper reports 17.62 m" in section
+    assert f"'unaided' {drift:.4g} m, where the paper reports 17.62 m" in section
     assert "surrogate" in section
     assert "Why navbench differs from the paper where it does" in (report_dir / "index.html").read_text("utf-8")
 
