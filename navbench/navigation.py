@@ -175,6 +175,38 @@ class NavigationSystem:
             err.update(src.error_against_truth(truth, i_imu))
         return err
 
+    def _linearization_point(self, i_imu: int) -> NavState:
+        """Diagnostic (``linearize_at = "truth"``): the true nav state at IMU index ``i_imu``, (N runs)."""
+        truth, n = self.truth, self.streams.n_runs
+        return NavState(
+            pos_e=np.broadcast_to(truth.pos_e[i_imu], (n, 3)).copy(),
+            vel_e=np.broadcast_to(truth.vel_e[i_imu], (n, 3)).copy(),
+            mat_eb=np.broadcast_to(truth.mat_eb[i_imu], (n, 3, 3)).copy(),
+            bias_acc_b=self.imu.truth["bias_acc_b"][:, i_imu - 1].copy(),
+            bias_gyro_b=self.imu.truth["bias_gyro_b"][:, i_imu - 1].copy(),
+        )
+
+    def _true_imu_step(self, i_imu: int, imu_step):
+        """Diagnostic: ``imu_step`` with the readings compensated by the true biases instead of the estimated ones
+        (``f_raw − b = f̂ + δb``; the sensor noise stays in, as in the model)."""
+        from dataclasses import replace
+
+        return replace(imu_step,
+                       omega_b=imu_step.omega_b + self.nav.bias_gyro_b - self.imu.truth["bias_gyro_b"][:, i_imu - 1],
+                       specific_force_b=imu_step.specific_force_b + self.nav.bias_acc_b
+                       - self.imu.truth["bias_acc_b"][:, i_imu - 1])
+
+    def _add_second_order_mean(self, imu_step) -> None:
+        """Diagnostic (a propagator with ``second_order`` terms): the expected second-order error rates over this
+        step, from the predicted P, added to the predicted error mean (a truncated second-order filter); the updates
+        and the reset then carry it into the INS like any error estimate. Diverged runs stay frozen."""
+        drift = self.propagator.second_order_drift(self.nav, imu_step, self.ekf.P[:, :15, :15])
+        ok, dt, layout = ~self.ekf.diverged, self.dt, self.layout
+        x = self.ekf.x
+        x[ok, layout.slice("pos")] += (0.5 * dt * dt) * drift["vel"][ok]
+        x[ok, layout.slice("vel")] += dt * drift["vel"][ok]
+        x[ok, layout.slice("att")] += dt * drift["att"][ok]
+
     def run(self) -> BatchResult:
         n, layout, truth = self.streams.n_runs, self.layout, self.truth
         n_out = self.n_steps // self.record_every + 1
@@ -219,13 +251,20 @@ class NavigationSystem:
         imu_vals = self.imu.values
         dtheta_all, dvel_all = imu_vals["dtheta_b"], imu_vals["dvel_b"]
         K = self.steps_per_update
+        second_order = bool(getattr(self.propagator, "second_order", ()))
+        at_truth = getattr(self.propagator, "linearize_at", "estimate") == "truth"
         for k in range(1, self.n_steps + 1):
             i0, i1 = (k - 1) * K, k * K
             self.nav, imu_step = self.propagator.propagate(self.nav, dtheta_all[:, i0:i1], dvel_all[:, i0:i1])
             ctx = StepContext(k, k * self.dt, self.nav, imu_step, self.sensors, layout)
-            models = [self.propagator.error_model(self.nav, imu_step)]
+            if at_truth:  # diagnostic ideal EKF: the INS Jacobians at the true state
+                models = [self.propagator.error_model(self._linearization_point(i1), self._true_imu_step(i1, imu_step))]
+            else:
+                models = [self.propagator.error_model(self.nav, imu_step)]
             models.extend(src.propagate(ctx) for src in self.stateful)
             self.ekf.predict(models, self.dt)
+            if second_order:
+                self._add_second_order_mean(imu_step)
             j = k // self.record_every if k % self.record_every == 0 else -1
             for src in self.sources:
                 result = src.residual(ctx)

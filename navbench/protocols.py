@@ -219,7 +219,14 @@ class Sensor(Protocol):
 
 @runtime_checkable
 class Propagator(Protocol):
-    """A strapdown INS: advances the nav state over one moderate-speed interval and gives its error model."""
+    """A strapdown INS: advances the nav state over one moderate-speed interval and gives its error model.
+
+    Optional, read by the navigation loop with ``getattr`` (the strapdown plugin has them): ``bias_prior_sd``
+    ``{"bias_acc" | "bias_gyro": 1σ}`` (the filter's own bias P₀), and two diagnostics outside the paper's filter,
+    ``second_order`` (terms whose expected value :meth:`second_order_drift(nav, imu, P_base)
+    <navbench_strapdown.StrapdownINS.second_order_drift>` adds to the predicted error mean) and ``linearize_at``
+    (``"truth"``: :meth:`error_model` evaluated at the true state, an ideal EKF).
+    """
 
     dt_high: float  #: s, high-speed (IMU increment) interval
     steps_per_update: int  #: high-speed intervals per moderate-speed step (filter step)

@@ -104,3 +104,47 @@ def test_a_diverging_run_is_flagged_and_the_others_go_on(short, monkeypatch):
     assert out.diverged_at_s[1] == pytest.approx(3.0)
     for name in ("pos_err", "vel_err", "att_err"):
         np.testing.assert_array_equal(out.arrays[name][[0, 2]], clean.arrays[name][[0, 2]])
+
+
+# -- diagnostics outside the paper's filter (issue #12): second-order mean terms, the ideal EKF ---------------------
+
+
+def _diagnostic_system(propagator: dict, duration_s: float = 4.0, runs=(0, 1, 2)):
+    from navbench.strategy import strategy_from_mapping
+
+    scenario, registry = paper_scenario(duration_s=duration_s, name="diagnostic-test")
+    strategy = strategy_from_mapping("diag", {"propagator": {"id": "strapdown", **propagator},
+                                              "aiding": [{"id": "usbl_tight"}, {"id": "magnetometer"}]}, registry)
+    truth = get_truth(scenario, registry)
+    return NavigationSystem(scenario, strategy, truth, RunStreams(7, runs, scenario.name), registry), truth
+
+
+def test_the_ideal_ekf_linearises_at_the_true_state_and_readings():
+    system, truth = _diagnostic_system({"linearize_at": "truth"})
+    K, h = system.steps_per_update, system.propagator.dt_high
+    raw = system.imu.values
+    _, imu_step = system.propagator.propagate(system.nav, raw["dtheta_b"][:, :K], raw["dvel_b"][:, :K])
+    point, true_imu = system._linearization_point(K), system._true_imu_step(K, imu_step)
+    for run in range(3):
+        np.testing.assert_array_equal(point.mat_eb[run], truth.mat_eb[K])
+        np.testing.assert_array_equal(point.vel_e[run], truth.vel_e[K])
+    bias_acc, bias_gyro = system.imu.truth["bias_acc_b"][:, K - 1], system.imu.truth["bias_gyro_b"][:, K - 1]
+    np.testing.assert_array_equal(point.bias_acc_b, bias_acc)
+    # The mean reading over the cycle minus the true bias (the estimate's bias is zero at the start).
+    np.testing.assert_allclose(true_imu.specific_force_b, raw["dvel_b"][:, :K].mean(axis=1) / h - bias_acc,
+                               rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(true_imu.omega_b, raw["dtheta_b"][:, :K].mean(axis=1) / h - bias_gyro,
+                               rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("propagator", [{"second_order": ["attitude", "bias_acc", "bias_gyro"]},
+                                        {"linearize_at": "truth"}])
+def test_the_diagnostics_reach_the_filter(propagator):
+    """Each diagnostic changes the estimates (it is wired in), by much less than the errors themselves (it is a
+    correction of the linear model, not a different filter), and keeps every run finite."""
+    plain, _ = _diagnostic_system({})
+    diag, _ = _diagnostic_system(propagator)
+    a, b = plain.run(), diag.run()
+    assert not b.diverged.any() and np.isfinite(b.arrays["nees"]).all()
+    change = np.abs(a.arrays["pos_err"] - b.arrays["pos_err"]).max()
+    assert 0.0 < change < 0.1 * np.abs(a.arrays["pos_err"]).max()

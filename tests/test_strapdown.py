@@ -596,3 +596,74 @@ def test_exp_rows_match_scipy(max_angle):
     a, b, _, _ = _rotation_coefficients(np.einsum("ni,ni->n", rotvec, rotvec))
     # Entries of magnitude <= 1 from correctly rounded coefficients: a few ulps.
     np.testing.assert_allclose(_exp_so3_rows(rotvec, a, b), Rotation.from_rotvec(rotvec).as_matrix(), atol=1e-14)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Second-order terms (diagnostic option)
+# ---------------------------------------------------------------------------------------------------------------
+
+
+def _second_order_case(blocks: tuple[int, int], seed: int):
+    """Antithetic start errors ±δ (N pairs) on two error blocks (start columns), correlated, and the INS end errors.
+
+    The INS's own state is the estimate (the formula is evaluated at its R̂ and f̂, as the filter does); each
+    truth starts at estimate − δ and integrates the same raw increments with its own bias. Averaging a pair cancels
+    every odd order of the exact error propagation, so the mean end error is its second-order part (+ O(δ⁴)); the
+    covariance the drift formula gets is the pairs' own second moment, so the Gaussian expectation in the formula
+    holds exactly for these samples (no Monte Carlo error to allow for).
+    """
+    ins, nav, dtheta, dvel = one_cycle_case()
+    rng = np.random.default_rng(seed)
+    n_pairs = 500
+    scale = np.r_[np.full(3, 3.0 * DEG), np.full(3, 10.0 * MG if blocks[1] == 9 else 2.0 * DEG_PER_S)]
+    mix = np.eye(6) + 0.6 * rng.normal(size=(6, 6))  # a dense correlation between the two blocks
+    draws = (rng.normal(size=(n_pairs, 6)) @ mix.T) * scale / np.sqrt(np.diag(mix @ mix.T))
+    dx = np.zeros((2 * n_pairs, 15))
+    for j, start in enumerate(blocks):
+        dx[:n_pairs, start:start + 3] = draws[:, 3 * j:3 * j + 3]
+    dx[n_pairs:] = -dx[:n_pairs]
+    nominal, imu = ins.propagate(nav, dtheta, dvel)
+    batch = nav.take(np.zeros(2 * n_pairs, dtype=int))
+    truths, _ = ins.propagate(perturbed(batch, -dx), np.repeat(dtheta, 2 * n_pairs, 0),
+                              np.repeat(dvel, 2 * n_pairs, 0))
+    mean_err = error_of(nominal.take(np.zeros(2 * n_pairs, dtype=int)), truths).mean(axis=0)
+    P = (dx.T @ dx / (2 * n_pairs))[None]
+    return ins, nominal, imu, P, mean_err
+
+
+def test_second_order_velocity_terms_match_the_exact_ins():
+    """The expected −½[δλ×]² R̂f̂ + [δλ×] R̂δb_a over one cycle against the INS propagated from ±δ (δλ, δb_a)."""
+    ins, nominal, imu, P, mean_err = _second_order_case((6, 9), seed=3)
+    both = StrapdownINS(second_order=["attitude", "bias_acc"])
+    drift = both.second_order_drift(nominal, imu, P)
+    predicted = drift["vel"][0] * ins.dt
+    print(f"\nsecond-order mean δv: |INS − formula| / |formula| = "
+          f"{np.linalg.norm(mean_err[3:6] - predicted) / np.linalg.norm(predicted):.1e}")
+    # Fourth-order remainder (δλ ≈ 3° ⇒ δλ² ≈ 3e-3 relative) and the rotation of R̂f̂ inside the cycle
+    # ((|ω| T)² ≈ 3e-4): 2 % of the second-order mean; the first-order model alone (zero) is 100 % off.
+    np.testing.assert_allclose(mean_err[3:6], predicted, rtol=0, atol=0.02 * np.linalg.norm(predicted))
+    np.testing.assert_allclose(drift["att"], 0.0)
+    # Each term on its own is more than 5 % of the total, so a sign error in either one (a mismatch of twice the
+    # term) fails the 2 % bound above.
+    for term in ("attitude", "bias_acc"):
+        part = StrapdownINS(second_order=[term]).second_order_drift(nominal, imu, P)["vel"][0] * ins.dt
+        assert np.linalg.norm(part) > 0.05 * np.linalg.norm(predicted)
+
+
+def test_second_order_attitude_term_matches_the_exact_ins():
+    """The expected ½[δλ×] R̂δb_ω of δλ̇ (J_l(δλ)⁻¹ of the exact R̃̇ R̃ᵀ = [−R̂δb_ω ×]) against the INS from ±δ."""
+    ins, nominal, imu, P, mean_err = _second_order_case((6, 12), seed=5)
+    drift = StrapdownINS(second_order=["bias_gyro"]).second_order_drift(nominal, imu, P)
+    predicted = drift["att"][0] * ins.dt
+    print(f"\nsecond-order mean δλ: |INS − formula| / |formula| = "
+          f"{np.linalg.norm(mean_err[6:9] - predicted) / np.linalg.norm(predicted):.1e}")
+    assert np.linalg.norm(predicted) > 1e-7  # rad over one cycle: well above the test's rounding (1e-12)
+    np.testing.assert_allclose(mean_err[6:9], predicted, rtol=0, atol=0.02 * np.linalg.norm(predicted))
+    np.testing.assert_allclose(drift["vel"], 0.0)
+
+
+@pytest.mark.parametrize("value", ["attitude", ["attitude", "quadratic"], [1]])
+def test_second_order_bad_terms_are_one_line(value):
+    with pytest.raises(ConfigError) as info:
+        StrapdownINS(second_order=value)
+    assert "second_order" in str(info.value) and "\n" not in str(info.value)

@@ -48,7 +48,11 @@ from navbench.protocols import ErrorModel, ImuStep, NavState
 from navbench.so3 import skew
 from navbench.units import DEG_PER_S, GRAVITY_LISBON, MG
 
-__all__ = ["CycleIntegrals", "StrapdownINS", "cycle_integrals", "psd_from_sample_std"]
+__all__ = ["SECOND_ORDER_TERMS", "CycleIntegrals", "StrapdownINS", "cycle_integrals", "psd_from_sample_std"]
+
+#: The second-order terms of the INS error dynamics that eq. (3) drops (:meth:`StrapdownINS.second_order_drift`):
+#: ``attitude`` −½[δλ×]² R̂f̂ and ``bias_acc`` [δλ×] R̂ δb_a in δv̇, ``bias_gyro`` ½[δλ×] R̂ δb_ω in δλ̇.
+SECOND_ORDER_TERMS = ("attitude", "bias_acc", "bias_gyro")
 
 # Below θ² = 1e-3 (θ ≈ 0.032 rad) the coefficient functions use 4-term Taylor series: the first omitted term of
 # sin θ/θ is θ⁸/9! ≈ 3e-18 there (the other series converge faster). Above it the cancelling closed forms
@@ -252,6 +256,14 @@ class StrapdownINS:
     exact_rotation
         ``False``: second-order rotation compensation ``½ α × υ`` and ``(S_α × υ + α × S_υ)/6`` instead of the exact
         closed forms (for comparisons).
+    second_order
+        Diagnostic, outside the paper's filter: the second-order terms of the error dynamics whose expected value
+        (given the filter's P) is added to the predicted error mean every step, a truncated second-order filter
+        (Gelb, *Applied Optimal Estimation*, §6.1). Any of :data:`SECOND_ORDER_TERMS`; see :meth:`second_order_drift`.
+    linearize_at
+        ``"estimate"`` (the EKF, the paper's filter) or ``"truth"``: diagnostic, the error model's Jacobians taken
+        at the true state and the truly bias-compensated readings (an "ideal EKF", which only a simulation can
+        run). It separates the dynamics' linearisation error from every other cause of inconsistency.
     """
 
     def __init__(
@@ -267,6 +279,8 @@ class StrapdownINS:
         gyro_bias_prior_sd_dps: float | None = None,
         corrections: bool = True,
         exact_rotation: bool = True,
+        second_order: tuple[str, ...] | list[str] = (),
+        linearize_at: str = "estimate",
     ) -> None:
         if imu_rate_hz <= 0 or update_rate_hz <= 0:
             raise ConfigError(f"imu_rate_hz and update_rate_hz must be > 0, got {imu_rate_hz}, {update_rate_hz}")
@@ -312,6 +326,20 @@ class StrapdownINS:
             self.bias_prior_sd["bias_gyro"] = float(gyro_bias_prior_sd_dps) * DEG_PER_S
         self.corrections = bool(corrections)
         self.exact_rotation = bool(exact_rotation)
+        if isinstance(second_order, str) or not all(isinstance(t, str) for t in second_order):
+            raise ConfigError(f"propagator.strapdown.second_order = {second_order!r}: expected a list of terms, any of "
+                              f"{list(SECOND_ORDER_TERMS)}")
+        unknown = [t for t in second_order if t not in SECOND_ORDER_TERMS]
+        if unknown:
+            raise ConfigError(f"propagator.strapdown.second_order: unknown term {unknown[0]!r}; expected any of "
+                              f"{list(SECOND_ORDER_TERMS)}")
+        if linearize_at not in ("estimate", "truth"):
+            raise ConfigError(f"propagator.strapdown.linearize_at = {linearize_at!r}: expected 'estimate' (the EKF) "
+                              "or 'truth' (the diagnostic ideal EKF)")
+        #: Where the navigation loop evaluates :meth:`error_model`: "estimate" (EKF) or "truth" (diagnostic).
+        self.linearize_at = linearize_at
+        #: The second-order terms whose expected value enters the predicted error mean (diagnostic; empty: off).
+        self.second_order = tuple(t for t in SECOND_ORDER_TERMS if t in second_order)
         self._cycle = _bilinear_coefficients(self.steps_per_update, self.dt_high, self.corrections)
         self._identity = np.eye(3)
         self._identity.flags.writeable = False
@@ -431,3 +459,37 @@ class StrapdownINS:
             ("bias_gyro", "gyro_bias_walk"): self._neg_identity,
         }
         return ErrorModel(F=F, G=G, psd=dict(self.psd))
+
+    def second_order_drift(self, nav: NavState, imu: ImuStep, P_base: np.ndarray) -> dict[str, np.ndarray]:
+        """Expected value of the second-order error dynamics eq. (3) drops, ``{"vel": (N, 3), "att": (N, 3)}``.
+
+        Diagnostic (``second_order``): the truncated second-order filter adds these rates, times the step, to the
+        predicted error mean. ``P_base`` (N, 15, 15) is the filter's covariance of the base error blocks.
+
+        Exact error dynamics (notation of :meth:`error_model`, noise left out, ``R̃ = exp([δλ×])``, ``û = R̂ f̂``)::
+
+            δv̇ = R̂ f̂ − R f = (I − R̃ᵀ) û − R̃ᵀ R̂ δb_a
+               = [δλ×] û − R̂ δb_a  −  ½ [δλ×]² û  +  [δλ×] R̂ δb_a  +  O(δ³)
+            δλ̇ = J_l(δλ)⁻¹ (−R̂ δb_ω) = −R̂ δb_ω  +  ½ [δλ×] R̂ δb_ω  +  O(δ³)
+
+        (``J_l`` the left Jacobian of SO(3); R̃̇ R̃ᵀ = [−R̂ δb_ω ×] exactly.) Given the data (û and R̂ known) and a
+        zero-mean Gaussian error with covariance P, the expected second-order parts are
+        ``E[[δλ×]²] û = (P_λλ − tr(P_λλ) I) û`` and ``E[δλ × w]_i = ε_ijk E[δλ_j w_k]`` with
+        ``E[δλ wᵀ] = P_λ,b R̂ᵀ`` for ``w = R̂ δb``. ``tests/test_strapdown.py`` checks both against Monte Carlo
+        samples of the exact expressions.
+        """
+        n = P_base.shape[0]
+        mat_mid = nav.mat_eb - 0.5 * (nav.mat_eb @ skew(imu.omega_b * imu.dt))
+        drift = {"vel": np.zeros((n, 3)), "att": np.zeros((n, 3))}
+        p_att = P_base[:, 6:9, 6:9]
+        if "attitude" in self.second_order:
+            force_e = np.einsum("nij,nj->ni", mat_mid, imu.specific_force_b)
+            trace = np.trace(p_att, axis1=1, axis2=2)
+            drift["vel"] -= 0.5 * (np.einsum("nij,nj->ni", p_att, force_e) - trace[:, None] * force_e)
+        for term, cols, block, gain in (("bias_acc", slice(9, 12), "vel", 1.0),
+                                        ("bias_gyro", slice(12, 15), "att", 0.5)):
+            if term in self.second_order:
+                cross = P_base[:, 6:9, cols] @ mat_mid.transpose(0, 2, 1)  # E[δλ wᵀ], w = R̂ δb
+                drift[block] += gain * np.stack((cross[:, 1, 2] - cross[:, 2, 1], cross[:, 2, 0] - cross[:, 0, 2],
+                                                 cross[:, 0, 1] - cross[:, 1, 0]), axis=1)
+        return drift
