@@ -98,7 +98,7 @@ def main(argv: list[str]) -> int:
         a, _, b = pair.partition(":")
         print(f"\n{a} − {b}, paired over runs (mean [95 %]):")
         for name, (mean, lo, hi) in paired_differences(args.store, a, b, windows, settle_s).items():
-            print(f"  {name}: {mean:+.4f} [{lo:+.4f}, {hi:+.4f}]")
+            print(f"  {name}: {mean:+.3e} [{lo:+.3e}, {hi:+.3e}]")
     return 0
 
 
