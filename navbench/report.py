@@ -57,8 +57,12 @@ PROBABILITY = 0.95
 VD_SOURCE = "vehicle_dynamics"
 #: Aiding-source ids of the paper's filters: ``unaided`` is the first two, the VD filters add :data:`VD_SOURCE`.
 PAPER_SOURCES = ("usbl_tight", "magnetometer")
-#: VD parameters that make a strategy something other than the paper's filter (its §VI future work).
-BEYOND_PAPER_VD_PARAMS = ("estimate_current",)
+#: VD parameters that make a strategy something other than the paper's filter: the current state (its §VI future
+#: work) when true, a settling phase (navbench's) when > 0, the update without the cross-covariance M of Remark 1
+#: when ``cross_covariance`` is false.
+BEYOND_PAPER_VD_PARAMS = ("estimate_current", "settle_s", "cross_covariance")
+#: Strapdown parameters that make the INS something other than the paper's (diagnostics: docs/decisions.md).
+BEYOND_PAPER_INS_PARAMS = ("second_order", "linearize_at")
 #: The strategy-sweep parameter of the VD perturbation level (an int level 0–3 or a float relative 1σ).
 VD_LEVEL_PARAM = f"aiding.{VD_SOURCE}.level"
 #: Relative 1σ of the VD model's hydrodynamic coefficients at the paper's levels (§V-B: 3 %, 10 %, 30 %; level 0 is
@@ -169,16 +173,26 @@ def strategy_level(strategy_config: Mapping[str, Any]) -> int | float | None:
 def is_paper_filter(strategy_config: Mapping[str, Any]) -> bool:
     """Whether a strategy is one of the paper's filters: exactly the sources of :data:`PAPER_SOURCES` (the unaided
     filter), or those plus :data:`VD_SOURCE` without a beyond-the-paper option, on the ``strapdown`` propagator.
-    Tuning parameters do not matter; a different or an extra source (a loosely-coupled USBL, a depth gauge) does.
+    Tuning parameters do not matter; a different or an extra source (a loosely-coupled USBL, a depth gauge), a
+    departure of :data:`BEYOND_PAPER_VD_PARAMS` or an INS diagnostic (:data:`BEYOND_PAPER_INS_PARAMS`) does.
     Only such cells are given the paper's numbers."""
     aiding = strategy_config.get("aiding", [])
     ids = [entry.get("id") for entry in aiding]
     if sorted(ids) not in (sorted(PAPER_SOURCES), sorted((*PAPER_SOURCES, VD_SOURCE))):
         return False
-    if strategy_config.get("propagator", {}).get("id", "strapdown") != "strapdown":
+    propagator = strategy_config.get("propagator", {})
+    if propagator.get("id", "strapdown") != "strapdown":
         return False
-    return not any(entry.get(key) for entry in aiding if entry.get("id") == VD_SOURCE
-                   for key in BEYOND_PAPER_VD_PARAMS)
+    if propagator.get("second_order") or propagator.get("linearize_at", "estimate") != "estimate":
+        return False
+    for entry in aiding:
+        if entry.get("id") != VD_SOURCE:
+            continue
+        if entry.get("estimate_current") or (entry.get("settle_s") or 0) > 0:
+            return False
+        if entry.get("cross_covariance", True) is False:
+            return False
+    return True
 
 
 def paper_level(level: int | float | None) -> int | None:

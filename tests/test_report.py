@@ -513,8 +513,26 @@ def test_sweep_report_renders_in_chromium(sweep_report, tmp_path):
     ([{"id": "usbl_loose"}, {"id": "magnetometer"}], False),  # a loosely-coupled variant is not the paper's filter
     ([{"id": "usbl_tight"}, {"id": "magnetometer"}, {"id": "depth"}], False),  # nor one with an extra source
     ([{"id": "usbl_tight"}, {"id": "magnetometer"}, {"id": "vehicle_dynamics", "estimate_current": True}], False),
+    # The plain update (M = 0) and a settling phase are navbench's departures, not the paper's filter.
+    ([{"id": "usbl_tight"}, {"id": "magnetometer"}, {"id": "vehicle_dynamics", "cross_covariance": False}], False),
+    ([{"id": "usbl_tight"}, {"id": "magnetometer"}, {"id": "vehicle_dynamics", "cross_covariance": True}], True),
+    ([{"id": "usbl_tight"}, {"id": "magnetometer"}, {"id": "vehicle_dynamics", "settle_s": 10.0}], False),
+    ([{"id": "usbl_tight"}, {"id": "magnetometer"}, {"id": "vehicle_dynamics", "settle_s": 0.0}], True),
 ])
 def test_only_the_papers_filters_get_paper_numbers(aiding, expected):
     from navbench.report import is_paper_filter
 
     assert is_paper_filter({"propagator": {"id": "strapdown"}, "aiding": aiding}) is expected
+
+
+@pytest.mark.parametrize(("propagator", "expected"), [
+    ({"id": "strapdown", "acc_bias_prior_sd_mg": 0.6}, True),  # a tuning choice (the calibrated baseline)
+    ({"id": "strapdown", "second_order": ["attitude"]}, False),  # INS diagnostics are not the paper's filter
+    ({"id": "strapdown", "second_order": []}, True),
+    ({"id": "strapdown", "linearize_at": "truth"}, False),
+])
+def test_ins_diagnostics_get_no_paper_numbers(propagator, expected):
+    from navbench.report import is_paper_filter
+
+    aiding = [{"id": "usbl_tight"}, {"id": "magnetometer"}]
+    assert is_paper_filter({"propagator": propagator, "aiding": aiding}) is expected
