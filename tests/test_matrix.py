@@ -222,6 +222,30 @@ def test_executors_and_chunkings_are_bitwise_identical(tmp_path, registry):
     assert "navbench_vehicle_dynamics" in manifest["plugins"]
 
 
+@pytest.mark.parametrize("strategy", [
+    "unaided",
+    pytest.param("vd-l0", marks=pytest.mark.xfail(strict=True, reason=(
+        "issue #13 item 2, open: the surrogate's batched products (navbench_infante.model, e.g. value_onehot @ "
+        "terms) put the runs in BLAS's column dimension, and OpenBLAS sums a 1-3-column product in another order "
+        "(5e-15 per product) than a wide one"))),
+])
+def test_every_chunk_size_is_bitwise_identical(tmp_path, registry, strategy):
+    """Run i gives the same bytes whatever the size of the unit it is computed in, one-run units included (issue
+    #13, item 2: ``ImuStep``'s rates were transposed views, which einsum sums in another order than a one-run
+    batch's)."""
+    text = matrix_text((strategy,), runs=8)
+    reference = None
+    for chunk_runs in (8, 1, 2, 3, 7):
+        out = tmp_path / f"chunks-{chunk_runs}"
+        outcome = run_store(plan_of(text, registry, chunk_runs=chunk_runs), registry, out, SerialExecutor(registry))
+        assert outcome.ok
+        if reference is None:
+            reference, table = cell_bytes(out), pd.read_parquet(out / "runs.parquet")
+            continue
+        assert cell_bytes(out) == reference, chunk_runs
+        pd.testing.assert_frame_equal(pd.read_parquet(out / "runs.parquet"), table, check_exact=True)
+
+
 def test_rerun_reuses_and_config_change_recomputes(tmp_path, registry):
     out = tmp_path / "store"
     plan = plan_of(matrix_text(("unaided",), runs=6, chunk_runs=3), registry)

@@ -412,7 +412,10 @@ class StrapdownINS:
         mat = mat @ (1.5 * self._identity - 0.5 * (mat.transpose(0, 2, 1) @ mat))
 
         new = NavState(pos_e, vel_e, mat, nav.bias_acc_b.copy(), nav.bias_gyro_b.copy())
-        imu = ImuStep(dtheta_b, dvel_b, alpha.T / T, ups.T / T, T)
+        # Run-major and C-contiguous: ``alpha.T / T`` would inherit the transposed layout, and numpy's contractions
+        # (einsum) take another summation path on such views than on a one-run batch, so a run's result would
+        # depend on the size of its batch (by ~1e-16 per step, 1e-11 after a mission).
+        imu = ImuStep(dtheta_b, dvel_b, np.ascontiguousarray(alpha.T) / T, np.ascontiguousarray(ups.T) / T, T)
         return new, imu
 
     # -- error model ---------------------------------------------------------------------------------------------
