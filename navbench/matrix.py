@@ -6,7 +6,7 @@ Schema (every key optional except ``strategies``)::
     strategies = ["unaided", "vd-l1"]   # registered ids or inline [strategies.<id>] tables; non-empty, unique
     runs = 300                          # Monte Carlo runs per cell (global run indices 0 … runs-1)
     seed = 2014                         # master seed
-    output_rate_hz = 10.0               # recorded output rate (must not exceed scenario.filter_rate_hz)
+    output_rate_hz = 10.0               # recorded output rate (must divide scenario.filter_rate_hz)
     chunk_runs = 25                     # runs per work unit (the unit of parallelism and of resuming)
     settle_s = 30.0                     # the runs table's RMS metrics average over t >= settle_s (paper: 30 s)
 
@@ -314,10 +314,9 @@ def resolve_matrix(
             raise ConfigError(f"matrix.strategies[{i}] = {sid!r}: {exc}"
                               + ("" if "registered" in str(exc) else f"; known strategies: {', '.join(known)}")
                               ) from None
-    filter_rate = base.data["scenario"]["filter_rate_hz"]
-    if table["output_rate_hz"] > filter_rate:
-        raise ConfigError(f"matrix.output_rate_hz = {table['output_rate_hz']!r}: must be <= "
-                          f"scenario.filter_rate_hz ({filter_rate!r})")
+    from navbench.navigation import record_every
+
+    record_every(base.data["scenario"]["filter_rate_hz"], table["output_rate_hz"], "matrix.output_rate_hz")
     sweeps = _check_sweeps(table["sweep"])
 
     # Scenario sweeps: every combination resolved (and so validated) once, shared by all strategies.

@@ -61,6 +61,20 @@ class BatchResult:
     attrs: dict[str, Any] = field(default_factory=dict)
 
 
+def record_every(filter_rate_hz: float, output_rate_hz: float, key: str = "output_rate_hz") -> int:
+    """Filter steps per recorded output; ``output_rate_hz`` must divide ``filter_rate_hz`` (else a ConfigError that
+    names ``key``: a rate that does not divide would be silently changed, and the metrics with it)."""
+    if not (isinstance(output_rate_hz, (int, float)) and not isinstance(output_rate_hz, bool)
+            and np.isfinite(output_rate_hz) and output_rate_hz > 0):
+        raise ConfigError(f"{key} = {output_rate_hz!r}: expected a rate in Hz > 0")
+    ratio = filter_rate_hz / output_rate_hz
+    if ratio < 1.0 - 1e-9 or abs(ratio - round(ratio)) > 1e-9 * ratio:
+        allowed = ", ".join(f"{filter_rate_hz / k:g}" for k in range(1, 7))
+        raise ConfigError(f"{key} = {output_rate_hz!r}: must divide scenario.filter_rate_hz = {filter_rate_hz:g} "
+                          f"(filter_rate_hz / k for an integer k: {allowed}, …)")
+    return int(round(ratio))
+
+
 def measure_sensors(
     scenario: Scenario, truth: Truth, streams: RunStreams, registry
 ) -> tuple[dict[str, Any], dict[str, SensorData]]:
@@ -121,7 +135,7 @@ class NavigationSystem:
         self.steps_per_update = int(round(sc["imu_rate_hz"] / sc["filter_rate_hz"]))
         self.dt = 1.0 / sc["filter_rate_hz"]
         self.n_steps = int(round(sc["duration_s"] * sc["filter_rate_hz"]))
-        self.record_every = max(1, int(round(sc["filter_rate_hz"] / output_rate_hz)))
+        self.record_every = record_every(sc["filter_rate_hz"], output_rate_hz)
 
         if "imu" not in scenario.data["sensors"]:
             raise ConfigError("sensors.imu: missing; every strategy needs the IMU ([sensors.imu] table)")

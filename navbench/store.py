@@ -12,7 +12,9 @@ Layout (format ``navbench-store/1``, documented in ``docs/results.md``)::
 Every file is written to a temporary name in its directory and renamed, so a reader (or a resumed matrix) never
 sees half a file. What is on disk decides what is done, not the manifest: a chunk or cell file is reused only when
 its ``cell_hash`` attribute equals the cell's current hash and its runs are the ones wanted; anything else is
-deleted and recomputed, never reused.
+deleted and recomputed, never reused. The manifest's ``checksums`` hold the sha256 of every cell file, cell table and
+``runs.parquet`` as written: the readers (:func:`open_cell`, :func:`read_runs`) verify them and a resumed matrix
+recomputes a file that does not match, so a changed or damaged file is never read as a result.
 """
 
 from __future__ import annotations
@@ -50,6 +52,17 @@ def _atomic_bytes(path: Path, write) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def sha256_file(path: Path) -> str:
+    """Hex sha256 of a file's bytes (read in 1 MiB blocks)."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def write_json_atomic(data: Any, path: Path) -> None:
@@ -118,12 +131,14 @@ class ResultStore:
 
     # -- opening -----------------------------------------------------------------------------------------------------
     @classmethod
-    def open(cls, root: str | Path, plan, registry, *, resume: bool = True,
+    def open(cls, root: str | Path, plan, registry, *, resume: bool = True, overwrite: bool = False,
              session: Mapping[str, Any] | None = None) -> ResultStore:
         """Open (create, or resume) the store of ``plan`` at ``root``; takes the directory's lock.
 
-        Refuses a non-empty directory that is not a store, and a store another process is writing.
-        ``resume=False`` deletes the store's previous results first (only the files a store consists of).
+        Refuses a non-empty directory that is not a store, a store another process is writing, and, unless
+        ``overwrite``, a store whose results this plan would delete (:meth:`would_delete`: cells computed with
+        another configuration, or more runs than the plan keeps). ``resume=False`` deletes the store's previous
+        results first (only the files a store consists of; an explicit request, so it needs no ``overwrite``).
         """
         store = cls(root)
         root = store.root
@@ -140,6 +155,15 @@ class ResultStore:
                 previous = json.loads((root / MANIFEST).read_text())
             except (OSError, ValueError):
                 previous = {}  # the manifest is a record, not the source of truth: the files on disk are
+        if resume and not overwrite:
+            lost = store.would_delete(plan)
+            if lost:
+                store._unlock()
+                what = _what_differs(previous, plan)
+                more = f" and {len(lost) - 4} more" if len(lost) > 4 else ""
+                raise ConfigError(f"--out {root}: holds results this matrix would delete"
+                                  f"{' (' + what + ')' if what else ''}: {'; '.join(lost[:4])}{more}; add "
+                                  "--overwrite to replace them, or choose another --out")
         if not resume:
             for name in (MANIFEST, RUNS_TABLE):
                 (root / name).unlink(missing_ok=True)
@@ -165,6 +189,7 @@ class ResultStore:
             "finished_at": None,
             "status": "running",
             "sessions": list(previous.get("sessions", [])),
+            "checksums": dict(previous.get("checksums", {})) if resume else {},
             "cells": {
                 c.id: {"strategy": c.strategy.id, "params": dict(c.params), "hash": c.hash, "status": "pending",
                        "runs_done": 0, "compute_s": 0.0, "started_at": None, "finished_at": None, "error": None}
@@ -177,6 +202,33 @@ class ResultStore:
                                            "status": "running", **dict(session or {}), "units_computed": {}})
         store.write_manifest()
         return store
+
+    def would_delete(self, plan) -> list[str]:
+        """What resuming ``plan`` here would delete, one ``"cell (why)"`` per cell: a cell file or chunks computed
+        with another configuration (scenario, strategy, seed, version: the cell hash), or a cell file with runs the
+        plan does not keep (fewer ``runs``). Damaged files are not counted: they hold nothing to lose."""
+        wanted = set(range(plan.runs))
+        lost = []
+        for cell in plan.cells:
+            path = self.cell_path(cell.id)
+            header = _dataset_header(path) if path.exists() else None
+            if header is not None and header[0] != cell.hash:
+                lost.append(f"{cell.id} (computed with another configuration)")
+                continue
+            if header is not None and not set(header[1]) <= wanted:
+                lost.append(f"{cell.id} ({len(header[1])} runs stored, {plan.runs} asked)")
+                continue
+            chunk_dir = self.cells_dir / cell.id
+            if chunk_dir.is_dir():
+                headers = (_dataset_header(f) for f in sorted(chunk_dir.glob("chunk-*.nc")))
+                if any(h is not None and h[0] != cell.hash for h in headers):
+                    lost.append(f"{cell.id} (partial results of another configuration)")
+        return lost
+
+    def _unlock(self) -> None:
+        if self._lock_fd is not None:
+            os.close(self._lock_fd)
+            self._lock_fd = None
 
     def _lock(self) -> None:
         import fcntl
@@ -207,10 +259,12 @@ class ResultStore:
             path = self.cell_path(cell.id)
             header = _dataset_header(path) if path.exists() else None
             chunk_dir = self.cells_dir / cell.id
-            if header is not None and header == (cell.hash, wanted):
+            if header is not None and header == (cell.hash, wanted) and self._intact(path):
                 shutil.rmtree(chunk_dir, ignore_errors=True)  # left over if killed between assembly and cleanup
                 self._mark_complete(cell, reused=True)
                 continue
+            if header is not None and not self._intact(path):
+                header = None  # changed since written (its sha256 is not the manifest's): recomputed
             if header is not None and header[0] == cell.hash:
                 self._split_cell(cell, set(header[1]))
             path.unlink(missing_ok=True)
@@ -240,6 +294,23 @@ class ResultStore:
                 part = ds.sel(run=list(runs))
                 part["diverged"] = part["diverged"].astype("int8")
                 write_atomic(part, self.chunk_path(cell.id, runs))
+
+    def _relative(self, path: Path) -> str:
+        return path.relative_to(self.root).as_posix()
+
+    def _record(self, path: Path) -> None:
+        """Remember the sha256 of a file just written (saved with the next manifest write)."""
+        self.manifest["checksums"][self._relative(path)] = sha256_file(path)
+
+    def _intact(self, path: Path) -> bool:
+        """False when the manifest holds a sha256 for ``path`` and the file's is another; a file without one (a
+        store written before checksums) is trusted and recorded now."""
+        recorded = self.manifest["checksums"].get(self._relative(path))
+        actual = sha256_file(path)
+        if recorded is None:
+            self.manifest["checksums"][self._relative(path)] = actual
+            return True
+        return recorded == actual
 
     def chunk_runs_present(self, cell) -> set[tuple[int, ...]]:
         return {runs for runs in self._plan.chunks() if self.chunk_path(cell.id, runs).exists()}
@@ -281,9 +352,11 @@ class ResultStore:
                                                          compat="identical", join="exact",
                                                          combine_attrs="identical")
         write_atomic(ds, self.cell_path(cell.id))
+        self._record(self.cell_path(cell.id))
         ds["diverged"] = ds["diverged"].astype(bool)
         table = self._run_table(cell, ds)
         write_parquet_atomic(table, self.cell_table_path(cell.id))
+        self._record(self.cell_table_path(cell.id))
         shutil.rmtree(self.cells_dir / cell.id, ignore_errors=True)
         self._mark_complete(cell, reused=False, table=table)
         return table
@@ -306,6 +379,8 @@ class ResultStore:
             from navbench.metrics import scenario_windows
 
             try:
+                if not self._intact(path):
+                    raise ValueError("checksum")  # changed since written: recomputed below
                 table = pd.read_parquet(path)
                 # A table written before the per-window columns existed is recomputed, not reused with gaps.
                 windows = scenario_windows(cell.scenario.data, self._plan.settle_s)
@@ -317,6 +392,7 @@ class ResultStore:
                 ds = open_dataset(self.cell_path(cell.id))
                 table = self._run_table(cell, ds)
                 write_parquet_atomic(table, path)
+                self._record(path)
         self._tables[cell.id] = table
         entry = self.manifest["cells"][cell.id]
         entry.update(status="complete", runs_done=self._plan.runs, error=None, reused=reused)
@@ -355,6 +431,8 @@ class ResultStore:
 
     def write_runs_table(self) -> None:
         write_parquet_atomic(self.runs_table(), self.root / RUNS_TABLE)
+        self._record(self.root / RUNS_TABLE)
+        self.write_manifest()
 
     def close(self, status: str) -> None:
         """Record the session's end (``complete``, ``failed`` or ``interrupted``) and release the lock."""
@@ -362,18 +440,52 @@ class ResultStore:
         self.manifest.update(status=status, finished_at=now)
         self.manifest["sessions"][-1].update(status=status, finished_at=now)
         self.write_manifest()
-        if self._lock_fd is not None:
-            os.close(self._lock_fd)
-            self._lock_fd = None
+        self._unlock()
+
+
+def _what_differs(previous: Mapping[str, Any], plan) -> str:
+    """The differences between a store's recorded matrix and ``plan`` a user recognises (seed, scenario, file)."""
+    diffs = []
+    if previous.get("seed") not in (None, plan.seed):
+        diffs.append(f"seed {previous['seed']} stored, {plan.seed} asked")
+    stored_name = previous.get("config", {}).get("scenario", {}).get("scenario", {}).get("name")
+    if stored_name not in (None, plan.scenario.name):
+        diffs.append(f"scenario {stored_name!r} stored, {plan.scenario.name!r} asked")
+    if previous.get("matrix_file") not in (None, plan.source):
+        diffs.append(f"matrix file {previous['matrix_file']} stored, {plan.source} asked")
+    return "; ".join(diffs)
 
 
 # -- reading ---------------------------------------------------------------------------------------------------------
+
+def _recompute_hint(results_dir: str | Path, manifest: Mapping[str, Any] | None = None) -> str:
+    source = (manifest or {}).get("matrix_file") or "MATRIX_FILE"
+    return f"rerun 'navbench matrix {source} --out {results_dir}' to recompute it (complete cells are kept)"
+
 
 def read_manifest(results_dir: str | Path) -> dict[str, Any]:
     path = Path(results_dir) / MANIFEST
     if not path.exists():
         raise ConfigError(f"{results_dir}: not a navbench result store (no {MANIFEST})")
-    return json.loads(path.read_text())
+    try:
+        manifest = json.loads(path.read_text())
+        if not isinstance(manifest, dict):
+            raise ValueError("not a JSON object")
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: damaged ({type(exc).__name__}: {exc}); {_recompute_hint(results_dir)}") from None
+    return manifest
+
+
+def verify_file(results_dir: str | Path, relative: str, manifest: Mapping[str, Any] | None = None) -> Path:
+    """The path of a store file, after checking its sha256 against the manifest's (a ConfigError naming the file
+    and the command that recomputes it when they differ; a file the manifest has no checksum for passes)."""
+    manifest = manifest if manifest is not None else read_manifest(results_dir)
+    path = Path(results_dir) / relative
+    recorded = manifest.get("checksums", {}).get(relative)
+    if recorded is not None and path.exists() and sha256_file(path) != recorded:
+        raise ConfigError(f"{path}: changed or damaged since it was written (its sha256 is not the one in "
+                          f"{MANIFEST}); {_recompute_hint(results_dir, manifest)}")
+    return path
 
 
 def list_cells(results_dir: str | Path) -> list[str]:
@@ -390,12 +502,24 @@ def open_cell(results_dir: str | Path, cell: str):
     if not path.exists():
         known = list_cells(results_dir) if (Path(results_dir) / MANIFEST).exists() else []
         raise ConfigError(f"no complete cell {cell!r} in {results_dir}; complete cells: {', '.join(known) or 'none'}")
-    return open_dataset(path)
+    manifest = read_manifest(results_dir) if (Path(results_dir) / MANIFEST).exists() else {}
+    verify_file(results_dir, f"{CELLS}/{cell}.nc", manifest)
+    try:
+        return open_dataset(path)
+    except Exception as exc:  # a truncated or foreign file: name it, never a bare reshape error
+        raise ConfigError(f"{path}: cannot be read as a cell dataset ({type(exc).__name__}); "
+                          f"{_recompute_hint(results_dir, manifest)}") from None
 
 
 def read_runs(results_dir: str | Path, cells: Iterable[str] | None = None):
     """``runs.parquet`` as a DataFrame (optionally only some cells)."""
     import pandas as pd
 
-    table = pd.read_parquet(Path(results_dir) / RUNS_TABLE)
+    manifest = read_manifest(results_dir)
+    path = verify_file(results_dir, RUNS_TABLE, manifest)
+    try:
+        table = pd.read_parquet(path)
+    except Exception as exc:
+        raise ConfigError(f"{path}: cannot be read as a runs table ({type(exc).__name__}); "
+                          f"{_recompute_hint(results_dir, manifest)}") from None
     return table if cells is None else table[table["cell"].isin(list(cells))].reset_index(drop=True)

@@ -76,8 +76,8 @@ def plan_of(text, registry, **kw):
     return resolve_matrix(parse(text), registry, "test.toml", **kw)
 
 
-def run_store(plan, registry, out, executor):
-    store = ResultStore.open(out, plan, registry)
+def run_store(plan, registry, out, executor, **open_kw):
+    store = ResultStore.open(out, plan, registry, **open_kw)
     return run_matrix(plan, store, executor, registry)
 
 
@@ -147,7 +147,9 @@ def test_list_values_and_labels_give_safe_ids(registry):
     ("", {"runs": 0}, "matrix.runs = 0: must be >= 1"),
     ("", {"runs": "8"}, "matrix.runs = '8': expected a integer"),
     ("", {"chunk": 3}, "unknown key matrix.chunk"),
-    ("", {"output_rate_hz": 100.0}, "matrix.output_rate_hz = 100.0: must be <= scenario.filter_rate_hz"),
+    ("", {"output_rate_hz": 100.0}, "matrix.output_rate_hz = 100.0: must divide scenario.filter_rate_hz = 50"),
+    # Issue #13 item 4: 7 Hz does not divide 50 Hz (it was recorded at 7.14 Hz and stored as 7.0).
+    ("", {"output_rate_hz": 7.0}, "matrix.output_rate_hz = 7.0: must divide scenario.filter_rate_hz = 50"),
     ("[[matrix.sweep]]\nparam = 'sensors.usbl.range_sd_m'\nvalues = []\n", {}, "matrix.sweep[0].values = []"),
     ("[[matrix.sweep]]\nparam = 'sensors.dvl.rate_hz'\nvalues = [1.0]\n", {}, "no table [sensors.dvl]"),
     ("[[matrix.sweep]]\nparam = 'sensors.usbl.range_sd'\nvalues = [1.0]\n", {}, "unknown key sensors.usbl.range_sd"),
@@ -259,12 +261,42 @@ def test_rerun_reuses_and_config_change_recomputes(tmp_path, registry):
     assert more.units_computed == 1
     nine = read_manifest(out)
     assert nine["sessions"][-1]["units_computed"] == {"unaided": 1}
-    # A changed scenario value changes the cell hash: recomputed, never reused.
+    # A changed scenario value changes the cell hash: never reused, and the stored cell is not silently replaced
+    # (issue #13 item 1): refused with one line, the files untouched, until --overwrite says so.
     changed = plan_of(matrix_text(("unaided",), runs=6, chunk_runs=3).replace("[sensors.magnetometer]",
                                                                               "[sensors.magnetometer]\nrate_hz = 25.0"),
                       registry)
-    redo = run_store(changed, registry, out, SerialExecutor(registry))
+    before = cell_bytes(out)
+    with pytest.raises(ConfigError, match=r"holds results this matrix would delete.*unaided \(computed with "
+                                          r"another configuration\).*--overwrite") as info:
+        run_store(changed, registry, out, SerialExecutor(registry))
+    assert "\n" not in str(info.value) and cell_bytes(out) == before
+    redo = run_store(changed, registry, out, SerialExecutor(registry), overwrite=True)
     assert redo.units_computed == 2 and cell_bytes(out) != first
+    # Fewer runs would drop stored runs: refused too; more runs only add (above).
+    fewer = plan_of(matrix_text(("unaided",), runs=3, chunk_runs=3).replace("[sensors.magnetometer]",
+                                                                            "[sensors.magnetometer]\nrate_hz = 25.0"),
+                    registry)
+    with pytest.raises(ConfigError, match=r"unaided \(6 runs stored, 3 asked\)"):
+        run_store(fewer, registry, out, SerialExecutor(registry))
+
+
+def test_cli_refuses_another_scenario_into_an_existing_store(tmp_path):
+    """Issue #13 item 1: ``navbench matrix other.toml --out EXISTING`` deleted the old results, exit 0."""
+    first, other = tmp_path / "first.toml", tmp_path / "other.toml"
+    first.write_text(matrix_text(("unaided",), runs=2))
+    other.write_text(matrix_text(("unaided",), runs=2).replace('name = "tiny"', 'name = "other"'))
+    out = tmp_path / "store"
+    assert cli("matrix", str(first), "--out", str(out), "--workers", "1", "--quiet").returncode == 0
+    kept = cell_bytes(out)
+    refused = cli("matrix", str(other), "--out", str(out), "--workers", "1", "--quiet")
+    assert refused.returncode == 2, refused.stderr
+    line = refused.stderr.strip()
+    assert "\n" not in line and "scenario 'tiny' stored, 'other' asked" in line and "--overwrite" in line
+    assert cell_bytes(out) == kept and read_manifest(out)["config"]["scenario"]["scenario"]["name"] == "tiny"
+    replaced = cli("matrix", str(other), "--out", str(out), "--workers", "1", "--quiet", "--overwrite")
+    assert replaced.returncode == 0, replaced.stderr
+    assert read_manifest(out)["config"]["scenario"]["scenario"]["name"] == "other" and cell_bytes(out) != kept
 
 
 def test_sigkill_then_resume_finishes_identically(tmp_path, registry):
@@ -388,3 +420,58 @@ def test_progress_log_lines_and_quiet():
     silent.advance(10)
     silent.message("FAILED x")
     assert quiet.getvalue() == ""
+
+
+def _flip_a_bit(path: Path, offset_from_end: int = 100) -> None:
+    data = bytearray(path.read_bytes())
+    data[-offset_from_end] ^= 0x01
+    path.write_bytes(bytes(data))
+
+
+def test_checksums_catch_a_flipped_bit_and_resume_recomputes_it(tmp_path, registry):
+    """Issue #13 item 3: one flipped bit in runs.parquet went unnoticed (the report exited 0 with a blank baseline);
+    the manifest's sha256 of every file now catches it, in a reader and in a resumed matrix alike."""
+    from navbench.store import open_cell, read_runs
+
+    out = tmp_path / "store"
+    plan = plan_of(matrix_text(("unaided",), runs=4, chunk_runs=4), registry)
+    run_store(plan, registry, out, SerialExecutor(registry))
+    manifest = read_manifest(out)
+    assert set(manifest["checksums"]) == {"cells/unaided.nc", "cells/unaided.runs.parquet", "runs.parquet"}
+    original = cell_bytes(out)
+    _flip_a_bit(out / "runs.parquet")
+    with pytest.raises(ConfigError, match=r"runs\.parquet: changed or damaged since it was written.*navbench "
+                                          r"matrix test\.toml --out"):
+        read_runs(out)
+    _flip_a_bit(out / "cells" / "unaided.nc")  # in the data, not the header: the cell hash still reads right
+    with pytest.raises(ConfigError, match=r"unaided\.nc: changed or damaged") as info:
+        open_cell(out, "unaided")
+    assert "\n" not in str(info.value)
+    again = run_store(plan, registry, out, SerialExecutor(registry))  # resume: the damaged cell is recomputed
+    assert again.units_computed == 1 and cell_bytes(out) == original
+    read_runs(out)  # and runs.parquet rewritten with its new checksum
+
+
+def test_damaged_store_files_are_one_line_naming_the_file(tmp_path, registry):
+    """Issue #13 item 6: a truncated cell netCDF gave ``ValueError: cannot reshape…`` and a truncated manifest a bare
+    ``JSONDecodeError``, neither naming the file."""
+    import json as json_module
+
+    from navbench.store import open_cell
+
+    out = tmp_path / "store"
+    run_store(plan_of(matrix_text(("unaided",), runs=2), registry), registry, out, SerialExecutor(registry))
+    cell = out / "cells" / "unaided.nc"
+    cell.write_bytes(cell.read_bytes()[: cell.stat().st_size // 2])
+    manifest = json_module.loads((out / "manifest.json").read_text())
+    manifest["checksums"].pop("cells/unaided.nc")  # as a store written before checksums: the read itself must say
+    (out / "manifest.json").write_text(json_module.dumps(manifest))
+    with pytest.raises(ConfigError, match=r"unaided\.nc: cannot be read as a cell dataset") as info:
+        open_cell(out, "unaided")
+    assert "\n" not in str(info.value) and "navbench matrix" in str(info.value)
+    text = (out / "manifest.json").read_text()
+    (out / "manifest.json").write_text(text[: len(text) // 2])
+    result = cli("report", str(out), "--no-mission", "--out", str(tmp_path / "report"))
+    assert result.returncode == 2, result.stderr
+    line = result.stderr.strip()
+    assert "\n" not in line and "manifest.json: damaged" in line and "Traceback" not in result.stderr

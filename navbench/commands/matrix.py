@@ -11,7 +11,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         description="Run every cell of a matrix file (its [matrix] table: strategies, runs, seed, sweeps) in work "
                     "units of chunk_runs runs, on local processes or a Dask cluster, into a result store "
                     "(manifest.json, cells/<cell>.nc, runs.parquet). Rerunning resumes: complete cells and chunks "
-                    "whose configuration is unchanged are reused, anything changed is recomputed.",
+                    "whose configuration is unchanged are reused and new cells or runs are added; results of "
+                    "another configuration are replaced only with --overwrite.",
     )
     parser.add_argument("file", help="matrix TOML file (a scenario with a [matrix] table)")
     parser.add_argument("--runs", type=int, default=None, help="runs per cell (default: matrix.runs)")
@@ -25,6 +26,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--workers", type=int, default=None,
                         help="worker processes (default: all cores; 1 runs in this process)")
     parser.add_argument("--no-resume", action="store_true", help="delete the store's previous results first")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="allow replacing results of another configuration in --out (refused otherwise: "
+                             "another scenario, seed or strategy setting, or fewer runs, would delete them)")
     parser.add_argument("--quiet", action="store_true", help="no progress output")
     return parser
 
@@ -45,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
     executor = make_executor(args.executor or ("dask" if args.scheduler else "local"),
                              workers=args.workers, scheduler=args.scheduler, registry=registry)
     out = Path(args.out) if args.out else Path("results") / Path(args.file).stem
-    store = ResultStore.open(out, plan, registry, resume=not args.no_resume,
+    store = ResultStore.open(out, plan, registry, resume=not args.no_resume, overwrite=args.overwrite,
                              session={"argv": sys.argv[1:], "executor": executor.name})
 
     def progress(*counts):
@@ -67,9 +71,11 @@ def run(args: argparse.Namespace) -> int:
             print(f"  pending  {cell.id:<{width}}")
             continue
         how = "reused" if cell.id in outcome.reused else f"{store.manifest['cells'][cell.id]['compute_s']:.1f} s"
-        print(f"  complete {cell.id:<{width}}  pos RMS {rows['pos_rms_m'].mean():8.3f} m  yaw RMS "
-              f"{rows['yaw_rms_deg'].mean():7.3f} deg  diverged {int(rows['diverged'].sum()):3d}  "
-              f"lost {_count(rows, 'lost'):3d}  ({how})")
+        kept = rows[~rows["diverged"].astype(bool)]  # a diverged run has no meaningful RMS (the report's rule too)
+        pos, yaw = ((f"{kept[c].mean():{w}.3f}" if len(kept) else f"{'–':>{w}}")
+                    for c, w in (("pos_rms_m", 8), ("yaw_rms_deg", 7)))
+        print(f"  complete {cell.id:<{width}}  pos RMS {pos} m  yaw RMS {yaw} deg  "
+              f"diverged {int(rows['diverged'].sum()):3d}  lost {_count(rows, 'lost'):3d}  ({how})")
     print(f"computed {outcome.units_computed} unit(s) ({outcome.runs_computed} runs) in {outcome.wall_s:.1f} s "
           f"with {store.manifest['sessions'][-1].get('executor', executor.name)} executor "
           f"({store.manifest['sessions'][-1].get('workers', '?')} worker(s)); reused {len(outcome.reused)} cell(s)")
