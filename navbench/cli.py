@@ -2,8 +2,9 @@
 
 Subcommands live in :mod:`navbench.commands` (one module each, see there for the two-function pattern). This module
 only builds the parser and turns exceptions into exit codes: a :class:`~navbench.errors.NavbenchError` is printed as
-one line ``navbench: error: <message>`` with its ``exit_code`` (2), any other exception likewise with exit code 1,
-and ``--debug`` adds the traceback. Nothing heavy is imported here, so ``navbench --version`` stays fast.
+one line ``navbench: error: <message>`` with its ``exit_code`` (2 for bad input), an ``OSError`` (disk, permissions,
+network) with exit code 3, any other exception with exit code 1 (a bug), and ``--debug`` adds the traceback
+(:mod:`navbench.errors` lists the codes). Nothing heavy is imported here, so ``navbench --version`` stays fast.
 """
 
 from __future__ import annotations
@@ -16,11 +17,12 @@ from collections.abc import Sequence
 
 from navbench import __version__
 from navbench.commands import COMMANDS
-from navbench.errors import NavbenchError
+from navbench.errors import EXIT_BUG, EXIT_ENVIRONMENT, EXIT_INTERRUPTED, NavbenchError
 
 PROG = "navbench"
-EXIT_UNEXPECTED = 1  #: an exception that is not a NavbenchError (a bug, in navbench or a plugin)
-EXIT_INTERRUPTED = 130  #: Ctrl-C, as shells report SIGINT
+EXIT_UNEXPECTED = EXIT_BUG  #: an exception that is not a NavbenchError nor an OSError (a bug, in navbench or a plugin)
+EPILOG = ("exit codes: 0 done, 1 a bug (traceback with --debug), 2 bad input, 3 an environment problem (disk, "
+          "permissions, scheduler), 130 interrupted")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -28,6 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog=PROG,
         description="Compare inertial-navigation aiding strategies on identical Monte Carlo noise draws.",
+        epilog=EPILOG,
     )
     parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
     parser.add_argument("--debug", action="store_true", help="show the full traceback of an error")
@@ -60,6 +63,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_INTERRUPTED
     except NavbenchError as exc:
         return _report(exc, exc.exit_code, debug)
+    except OSError as exc:  # the machine, not the input: a read-only or full disk, permissions, the network
+        return _report(exc, EXIT_ENVIRONMENT, debug)
     except Exception as exc:
         return _report(exc, EXIT_UNEXPECTED, debug)
 
@@ -69,6 +74,12 @@ def _report(exc: Exception, code: int, debug: bool) -> int:
     if debug:
         traceback.print_exception(exc, file=sys.stderr)
     message = "; ".join(line.strip() for line in str(exc).splitlines() if line.strip())
+    if isinstance(exc, OSError) and not isinstance(exc, NavbenchError):
+        where = " -> ".join(str(f) for f in (exc.filename, exc.filename2) if f is not None)
+        reason = exc.strerror or message or type(exc).__name__
+        print(f"{PROG}: error: {where + ': ' if where else ''}{reason} (an environment problem: check the path, "
+              "its permissions and free space)", file=sys.stderr)
+        return code
     if not isinstance(exc, NavbenchError):
         message = f"{type(exc).__name__}: {message}" if message else type(exc).__name__
     if not debug and (exc.__cause__ is not None or not isinstance(exc, NavbenchError)):

@@ -617,9 +617,14 @@ def relative_difference(navbench_value: float, paper_value: float) -> float:
 
 
 def differs(navbench_value: float, paper_value: float, threshold: float = DIFFERS_THRESHOLD) -> bool:
-    """True where navbench is more than ``threshold`` (relative) from the paper; for a paper 0, where it is not 0."""
+    """True where navbench is more than ``threshold`` (relative) from the paper; for a paper 0, where it is not 0.
+
+    A missing navbench value (NaN: no run to compute it from, or a damaged table) is never an agreement: True.
+    """
     if not np.isfinite(paper_value):
         return False
+    if not np.isfinite(navbench_value):
+        return True
     if paper_value == 0.0:
         return bool(navbench_value != 0.0)
     return bool(abs(navbench_value / paper_value - 1.0) > threshold)
@@ -1267,6 +1272,8 @@ def _verdict(row: Mapping[str, Any]) -> tuple[str, str]:
     """(plain text, HTML) of a headline row's comparison with the paper."""
     if not np.isfinite(row["paper"]):
         return "no paper number", '<span class="muted">no paper number</span>'
+    if not np.isfinite(row["navbench"]):
+        return "MISSING (no navbench value)", '<span class="differs">missing (no navbench value)</span>'
     if row["paper"] == 0.0:
         text = "agrees (none)" if not row["differs"] else f"DIFFERS ({fmt(row['navbench'])}, paper none)"
         tag = ('<span class="agrees">agrees (none)</span>' if not row["differs"]

@@ -536,3 +536,13 @@ def test_ins_diagnostics_get_no_paper_numbers(propagator, expected):
 
     aiding = [{"id": "usbl_tight"}, {"id": "magnetometer"}]
     assert is_paper_filter({"propagator": propagator, "aiding": aiding}) is expected
+
+
+def test_a_missing_number_is_never_an_agreement():
+    """Issue #13 item 3: a NaN navbench value (a damaged or empty table) was reported as "agrees (equal)"."""
+    from navbench.report import _verdict, differs
+
+    assert differs(float("nan"), 2.5) and differs(float("nan"), 0.0)
+    assert not differs(2.4, 2.5) and differs(4.0, 2.5)
+    text, html = _verdict({"paper": 2.5, "navbench": float("nan"), "differs": True, "vs_paper": float("nan")})
+    assert text.startswith("MISSING") and "agrees" not in html

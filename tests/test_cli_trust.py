@@ -1,0 +1,120 @@
+"""Trust in the CLI (issue #13): bad input is one line with exit code 2 and writes nothing, an environment problem is
+one line with exit code 3, and an earlier output is never silently replaced. Each test names the defect it pins; each
+fails on the commit before its fix."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+SCENARIO = """
+[scenario]
+name = "tiny"
+duration_s = 8.0
+imu_rate_hz = 100.0
+filter_rate_hz = 50.0
+[truth]
+plant = "infante"
+[sensors.imu]
+[sensors.magnetometer]
+[sensors.usbl]
+transponder_e_m = [0.0, 200.0, 0.0]
+[sensors.actuators]
+"""
+
+
+@pytest.fixture(autouse=True)
+def _cache(tmp_path_factory, monkeypatch):
+    monkeypatch.setenv("NAVBENCH_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "navbench-cache"))
+
+
+def cli(*args):
+    return subprocess.run([sys.executable, "-m", "navbench.cli", *args], capture_output=True, text=True,
+                          env=dict(os.environ), timeout=180)
+
+
+def scenario_file(tmp_path: Path, matrix: str = "") -> Path:
+    path = tmp_path / "tiny.toml"
+    path.write_text(SCENARIO + textwrap.dedent(matrix))
+    return path
+
+
+def one_line_error(result, code: int) -> str:
+    assert result.returncode == code, (result.returncode, result.stderr)
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("navbench: error: ") and "Traceback" not in result.stderr
+    return lines[0]
+
+
+def test_run_refuses_an_output_rate_that_does_not_divide_the_filter_rate(tmp_path):
+    """Item 4: 7 Hz was silently recorded at 7.14 Hz and stored as 7.0."""
+    out = tmp_path / "out"
+    line = one_line_error(cli("run", str(scenario_file(tmp_path, "[matrix]\nsettle_s = 2.0\n")), "--strategy",
+                              "unaided", "--runs", "2", "--out", str(out), "--output-rate", "7"), 2)
+    assert "--output-rate = 7.0: must divide scenario.filter_rate_hz = 50" in line
+    assert not out.exists()
+
+
+def test_run_uses_the_files_settle_s_and_refuses_one_past_the_mission(tmp_path):
+    """Item 5: ``navbench run`` ignored ``matrix.settle_s`` (always 30 s), and on a mission shorter than that printed
+    NaN with a warning and exit 0."""
+    out = tmp_path / "out"
+    ok = cli("run", str(scenario_file(tmp_path, "[matrix]\nsettle_s = 2.0\n")), "--strategy", "unaided", "--runs",
+             "2", "--out", str(out))
+    assert ok.returncode == 0, ok.stderr
+    assert "position RMS (t >= 2 s)" in ok.stdout and "Warning" not in ok.stderr
+    table = pd.read_csv(out / "unaided.runs.csv")
+    assert table["pos_rms_m"].notna().all()
+    short = tmp_path / "short"
+    short.mkdir()
+    line = one_line_error(cli("run", str(scenario_file(short)), "--strategy", "unaided", "--runs", "2", "--out",
+                              str(short / "out")), 2)
+    assert "matrix.settle_s = 30.0: must be >= 0 and < scenario.duration_s (8 s)" in line
+    assert not (short / "out").exists()
+
+
+def test_run_never_replaces_an_earlier_output_silently(tmp_path):
+    """Item 5: a second ``navbench run`` into the same --out overwrote the first without a word."""
+    matrix = scenario_file(tmp_path, "[matrix]\nsettle_s = 2.0\n")
+    out = tmp_path / "out"
+    assert cli("run", str(matrix), "--strategy", "unaided", "--runs", "2", "--out", str(out)).returncode == 0
+    kept = (out / "unaided.nc").read_bytes()
+    line = one_line_error(cli("run", str(matrix), "--strategy", "unaided", "--runs", "3", "--out", str(out)), 2)
+    assert "holds an earlier output of 'unaided'" in line and "--overwrite" in line
+    assert (out / "unaided.nc").read_bytes() == kept
+    again = cli("run", str(matrix), "--strategy", "unaided", "--runs", "3", "--out", str(out), "--overwrite")
+    assert again.returncode == 0, again.stderr
+    assert len(pd.read_csv(out / "unaided.runs.csv")) == 3
+
+
+def test_an_out_that_is_a_file_is_bad_input(tmp_path):
+    """Item 7: ``--out`` naming a file gave a raw system message with exit code 1."""
+    target = tmp_path / "a-file"
+    target.write_text("keep me")
+    line = one_line_error(cli("run", str(scenario_file(tmp_path, "[matrix]\nsettle_s = 2.0\n")), "--strategy",
+                              "unaided", "--runs", "2", "--out", str(target)), 2)
+    assert f"--out {target}: exists and is not a directory" in line
+    assert target.read_text() == "keep me"
+
+
+@pytest.mark.skipif(sys.platform != "linux" or not Path("/sys").is_dir(),
+                    reason="needs a directory nobody may create entries in (Linux /sys)")
+def test_an_environment_problem_is_exit_code_3(tmp_path):
+    """Item 7: a directory that cannot be created (read-only file system, permissions) gave exit code 1, the code
+    for bugs, with the raw system message. /sys refuses mkdir even to root (CI runs as root)."""
+    matrix = scenario_file(tmp_path, "[matrix]\nstrategies = [\"unaided\"]\nruns = 2\nsettle_s = 2.0\n")
+    result = cli("matrix", str(matrix), "--out", "/sys/navbench-test-store", "--workers", "1", "--quiet")
+    line = one_line_error(result, 3)
+    assert "/sys/navbench-test-store" in line and "environment problem" in line
+
+
+def test_the_exit_codes_are_in_the_help():
+    result = cli("--help")
+    assert result.returncode == 0
+    assert "3 an environment problem" in " ".join(result.stdout.split())
