@@ -424,14 +424,15 @@ class Probe:
 
 
 def probe(factory: Callable[..., Any], kit: KitContext, params: Mapping[str, Any] | None = None,
-          time_s: float = 1.0, max_search_s: float = 2.0, source=None) -> Probe:
+          time_s: float = 1.0, max_search_s: float = 2.0, source=None, at_step: int | None = None) -> Probe:
     """Build the source (or use ``source``, freshly built), step it to the first filter step at or after ``time_s``
-    where it returns a residual with a valid run, and stop there."""
+    where it returns a residual with a valid run, and stop there. ``at_step``: stop at exactly that filter step
+    instead, whatever the residual (``Probe.result`` may then be None or have no valid run)."""
     src = factory(setup=kit.setup(), **dict(params or {})) if source is None else source
     stateful = _is_stateful(src)
     layout = _layout(src)
     k = max(int(round(time_s / kit.dt)), 2)
-    last = min(k + int(round(max_search_s / kit.dt)), kit.n_steps)
+    last = min(k + int(round(max_search_s / kit.dt)), kit.n_steps) if at_step is None else at_step
     prev = None
     if stateful:
         prev = kit.step_context(k - 1, layout)
@@ -447,7 +448,7 @@ def probe(factory: Callable[..., Any], kit: KitContext, params: Mapping[str, Any
         result = src.residual(ctx)
         if result is not None and not isinstance(result, AidingResult):
             raise AssertionError(f"residual() returned {type(result).__name__}, expected AidingResult or None")
-        if result is not None and np.any(np.asarray(result.valid)):
+        if (result is not None and np.any(np.asarray(result.valid))) or step == at_step:
             err = src.error_against_truth(kit.truth, kit.truth_index(step)) if stateful else {}
             return Probe(kit, before, step, prev, layout, result, err)
         if stateful:
@@ -609,16 +610,23 @@ def _result_diff(batch: AidingResult, alone: AidingResult, run: int, only_run=Fa
 def check_batch_independence(factory, kit: KitContext | None = None, params=None, *, times_s=(1.0,),
                              runs: Iterable[int] | None = None, scenario=None, n_runs: int = 4, seed: int = 0) -> None:
     """Run i's residual from a batch of one (its own streams, sensors and nav state) equals run i's residual in the
-    batch to :data:`BATCH_RTOL` (z, H, R, cross_cov, valid)."""
+    batch to :data:`BATCH_RTOL` (z, H, R, cross_cov, valid), at the step where the batch first has a valid run. A
+    run may be invalid there (a source whose validity differs per run, e.g. random bottom-lock dropouts): then it
+    must be invalid alone too, and nothing else is compared."""
     kit = _kit(kit, scenario, n_runs, seed)
     for t in times_s:
         batch = probe(factory, kit, params, t)
         for run in range(kit.n_runs) if runs is None else runs:
             sub = kit.subset([run])
-            alone = probe(factory, sub, params, t)
-            if alone.k != batch.k:
+            alone = probe(factory, sub, params, t, at_step=batch.k)
+            valid_in_batch = bool(np.asarray(batch.result.valid)[run])
+            valid_alone = alone.result is not None and bool(np.asarray(alone.result.valid)[0])
+            if valid_in_batch != valid_alone:
                 raise _fail("check_batch_independence", batch.before,
-                            f"run {run} alone first has a residual at step {alone.k}, in the batch at {batch.k}")
+                            f"at t = {batch.k * kit.dt:g} s, run {run} is {'valid' if valid_alone else 'invalid'} "
+                            f"alone and {'valid' if valid_in_batch else 'invalid'} in the batch of {kit.n_runs}")
+            if not valid_in_batch:
+                continue
             problems = _result_diff(batch.result, alone.result, run)
             if problems:
                 raise _fail("check_batch_independence", batch.before,

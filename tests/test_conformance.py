@@ -147,6 +147,31 @@ class WrongExtraJacobian(HardIronMagnetometer):
         return res
 
 
+class DropoutMagnetometer(MagnetometerAiding):
+    """A correct source whose validity differs per run: each sample is lost with probability ½, drawn from the run's
+    own stream (as a DVL's random bottom-lock dropouts would be), so it is batch-independent."""
+
+    def __init__(self, setup, **kw):
+        super().__init__(setup, **kw)
+        self.kept = setup.streams.normal("mag_dropout", (4096,)) > 0.0  # (N, samples), per run
+
+    def residual(self, ctx):
+        res = super().residual(ctx)
+        if res is None:
+            return None
+        s = ctx.sensors[self.sensor_id].sample_at(ctx.time_s)
+        res.valid = res.valid & self.kept[:, s % self.kept.shape[1]]
+        return res
+
+
+def test_kit_accepts_a_source_whose_validity_differs_per_run(kit):
+    """Issue #13 item 8: check_batch_independence compared the first step at which any run of the batch is valid with
+    the first step at which run i alone is valid, so a correct per-run-dropout source failed."""
+    batch = testing.probe(DropoutMagnetometer, kit, {}, 1.0)
+    assert not np.asarray(batch.result.valid).all()  # some run is invalid where the batch first has a valid one
+    testing.check_batch_independence(DropoutMagnetometer, kit, {})
+
+
 @pytest.mark.parametrize(("fake", "check", "message"), [
     (WrongSignH, testing.check_jacobian, r"check_jacobian: .*block 'att'"),
     (UnbatchedR, testing.check_result_shapes, r"check_result_shapes: .*R shape \(3, 3\)"),
