@@ -118,3 +118,22 @@ def test_the_exit_codes_are_in_the_help():
     result = cli("--help")
     assert result.returncode == 0
     assert "3 an environment problem" in " ".join(result.stdout.split())
+
+
+def test_strategy_show_lists_components_parameters_and_origins(tmp_path):
+    """Issue #13: no CLI command showed what a strategy is made of."""
+    import json
+
+    shown = cli("strategy", "show", "vd-l1", "--json")
+    assert shown.returncode == 0, shown.stderr
+    info = json.loads(shown.stdout)
+    assert info["plugin"] == "navbench_vehicle_dynamics"
+    assert [c["id"] for c in info["components"]] == ["strapdown", "usbl_tight", "magnetometer", "vehicle_dynamics"]
+    vd = {p["name"]: p for p in info["components"][-1]["parameters"]}
+    assert vd["level"] == {"name": "level", "value": 1, "set": True}
+    assert vd["cross_covariance"]["set"] is False and vd["cross_covariance"]["value"] is True
+    matrix = tmp_path / "m.toml"
+    matrix.write_text('[strategies.mine]\ndescription = "inline"\naiding = [{ id = "magnetometer" }]\n')
+    inline = cli("strategy", "show", "mine", "--file", str(matrix))
+    assert inline.returncode == 0 and f"defined in {matrix}" in inline.stdout and "magnetometer" in inline.stdout
+    assert "unknown strategy 'nope'" in one_line_error(cli("strategy", "show", "nope"), 2)

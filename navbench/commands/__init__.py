@@ -29,7 +29,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from navbench.registry import Registry
 
 #: Subcommand modules under ``navbench.commands``, in the order ``navbench --help`` lists them.
-COMMANDS: tuple[str, ...] = ("plugins", "run", "scenario", "matrix", "report")
+COMMANDS: tuple[str, ...] = ("plugins", "strategy", "run", "scenario", "matrix", "report")
 
 
 def load_registry(args: argparse.Namespace) -> Registry:
