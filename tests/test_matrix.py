@@ -224,17 +224,12 @@ def test_executors_and_chunkings_are_bitwise_identical(tmp_path, registry):
     assert "navbench_vehicle_dynamics" in manifest["plugins"]
 
 
-@pytest.mark.parametrize("strategy", [
-    "unaided",
-    pytest.param("vd-l0", marks=pytest.mark.xfail(strict=True, reason=(
-        "issue #13 item 2, open: the surrogate's batched products (navbench_infante.model, e.g. value_onehot @ "
-        "terms) put the runs in BLAS's column dimension, and OpenBLAS sums a 1-3-column product in another order "
-        "(5e-15 per product) than a wide one"))),
-])
+@pytest.mark.parametrize("strategy", ["unaided", "vd-l0"])
 def test_every_chunk_size_is_bitwise_identical(tmp_path, registry, strategy):
     """Run i gives the same bytes whatever the size of the unit it is computed in, one-run units included (issue
     #13, item 2: ``ImuStep``'s rates were transposed views, which einsum sums in another order than a one-run
-    batch's)."""
+    batch's; and the surrogate's products put the runs in BLAS's columns, which it sums in another order for 1-3
+    columns than for many)."""
     text = matrix_text((strategy,), runs=8)
     reference = None
     for chunk_runs in (8, 1, 2, 3, 7):

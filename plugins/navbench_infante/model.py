@@ -98,6 +98,22 @@ ADDED_MASS_TERMS: tuple[tuple[str, int], ...] = (
 )
 
 
+#: Fewest columns the surrogate's batched products are given (zero-padded up to it): OpenBLAS takes another kernel,
+#: with another summation order, for a product of 1-3 columns than for a wide one, so without the padding a run's
+#: result would depend on the size of its batch by ~1e-15 (tests/test_matrix.py, every chunk size bitwise equal).
+_MIN_COLUMNS = 8
+
+
+def _contract(a: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``a @ x`` (a (..., M, K), x (..., K, C) → (..., M, C)) with at least :data:`_MIN_COLUMNS` columns computed."""
+    columns = x.shape[-1]
+    if columns >= _MIN_COLUMNS:
+        return a @ x
+    padded = np.zeros((*x.shape[:-1], _MIN_COLUMNS))
+    padded[..., :columns] = x
+    return (a @ padded)[..., :columns]
+
+
 @dataclass(frozen=True)
 class InfanteGeometry:
     """Fixed (never perturbed) geometry and model-structure constants of the surrogate, from ``parameters.toml``."""
@@ -401,7 +417,7 @@ class _SparsePolynomial:
         self.value_block.evaluate(rows)
         terms = rows[self.value_rows]
         terms *= self.value_coef
-        return (self.value_onehot @ terms.reshape(terms.shape[0], -1)).reshape(6, *rows.shape[1:])
+        return _contract(self.value_onehot, terms.reshape(terms.shape[0], -1)).reshape(6, *rows.shape[1:])
 
     def derivatives(self, rows: np.ndarray, wrt_fins: bool) -> np.ndarray:
         """∂τ/∂a (6, B, L, N) for a in ``_JAC_STATE`` (+ ``_JAC_FINS``: B = 8 or 12); call after :meth:`value`."""
@@ -409,7 +425,7 @@ class _SparsePolynomial:
         width, n_vars = (self.jac_rows.shape[1], 12) if wrt_fins else (self.state_width, 8)
         terms = rows[self.jac_rows[:, :width]]  # (6, W, L, N)
         terms *= self.jac_coef[:, :width]
-        out = self.jac_onehot[:, :n_vars, :width] @ terms.reshape(6, width, -1)
+        out = _contract(self.jac_onehot[:, :n_vars, :width], terms.reshape(6, width, -1))
         return out.reshape(6, n_vars, *rows.shape[1:])
 
 
@@ -569,7 +585,8 @@ class InfantePlant:
         """
         lead = rows.shape[1:]
         n_strips = self._x_strip.size
-        ab = (self._local_flow @ rows[_CROSSFLOW_ROWS].reshape(2, 2, -1)).reshape(2, n_strips, *lead)  # (2, S, L, N)
+        flow = _contract(self._local_flow, rows[_CROSSFLOW_ROWS].reshape(2, 2, -1))
+        ab = flow.reshape(2, n_strips, *lead)  # (2, S, L, N)
         ab2 = ab * ab
         s2 = ab2[0] + ab2[1]
         s2 += 1e-30  # only guards 0/0 at zero cross-flow (the drag and its Jacobian are 0 there)
@@ -588,7 +605,7 @@ class InfantePlant:
             np.multiply(ab[:, None], grad[None], out=stack[2:].reshape(2, 2, n_strips, *lead))
             stack[2] += drag
             stack[5] += drag
-        sums = self._strip_powers @ stack.reshape(len(stack), n_strips, -1)
+        sums = _contract(self._strip_powers, stack.reshape(len(stack), n_strips, -1))
         cols, dofs, src, sign = self._cross_full_plan if with_jac else self._cross_value_plan
         out[dofs, cols] += (sign * sums.reshape(-1, sums.shape[-1])[src]).reshape(len(src), *lead)
 
