@@ -274,11 +274,28 @@ def create_plugin_manager(extra_plugins: Iterable[object] = (), autoload: bool |
     """A plugin manager with the entry-point plugins (if ``autoload``; ``None`` reads the environment) and then
     ``extra_plugins`` (modules, objects, or module names) registered; blocked names come from the environment."""
     pm = PluginManager()
+    extra_plugins = tuple(extra_plugins)
     if autoload_enabled() if autoload is None else autoload:
         pm.load_entrypoints()
+        _check_blocked_names(extra_plugins)
     for plugin in extra_plugins:
         pm.register(plugin)
     return pm
+
+
+def _check_blocked_names(extra_plugins: tuple[object, ...], group: str = ENTRY_POINT_GROUP) -> None:
+    """A ``NAVBENCH_BLOCK_PLUGINS`` name that is no installed entry point (nor an explicit plugin module) is a typo
+    that would otherwise block nothing, silently: one line naming it and the names that exist."""
+    import difflib
+
+    installed = {ep.name for ep in importlib.metadata.entry_points(group=group)}
+    explicit = {p for p in extra_plugins if isinstance(p, str)}
+    unknown = [name for name in blocked_plugins() if name not in installed | explicit]
+    if unknown:
+        close = difflib.get_close_matches(unknown[0], sorted(installed), n=1)
+        hint = f"; did you mean {close[0]!r}?" if close else ""
+        raise PluginError(f"{ENV_BLOCK}: no installed plugin is named {unknown[0]!r}{hint} (installed entry points: "
+                          f"{', '.join(sorted(installed)) or 'none'})")
 
 
 _REGISTRY_CACHE: dict[tuple[bool, tuple[str, ...]], Registry] = {}

@@ -137,3 +137,16 @@ def test_strategy_show_lists_components_parameters_and_origins(tmp_path):
     inline = cli("strategy", "show", "mine", "--file", str(matrix))
     assert inline.returncode == 0 and f"defined in {matrix}" in inline.stdout and "magnetometer" in inline.stdout
     assert "unknown strategy 'nope'" in one_line_error(cli("strategy", "show", "nope"), 2)
+
+
+def test_a_misspelt_blocked_plugin_name_is_an_error():
+    """Issue #13 item 9: a misspelt NAVBENCH_BLOCK_PLUGINS name was accepted silently (and blocked nothing)."""
+    env = dict(os.environ, NAVBENCH_BLOCK_PLUGINS="infnate")
+    result = subprocess.run([sys.executable, "-m", "navbench.cli", "plugins"], capture_output=True, text=True,
+                            env=env, timeout=120)
+    line = one_line_error(result, 2)
+    assert "NAVBENCH_BLOCK_PLUGINS: no installed plugin is named 'infnate'; did you mean 'infante'?" in line
+    env["NAVBENCH_BLOCK_PLUGINS"] = "usbl"  # a real name still blocks, quietly
+    ok = subprocess.run([sys.executable, "-m", "navbench.cli", "plugins"], capture_output=True, text=True, env=env,
+                        timeout=120)
+    assert ok.returncode == 0, ok.stderr
