@@ -150,3 +150,10 @@ def test_a_misspelt_blocked_plugin_name_is_an_error():
     ok = subprocess.run([sys.executable, "-m", "navbench.cli", "plugins"], capture_output=True, text=True, env=env,
                         timeout=120)
     assert ok.returncode == 0, ok.stderr
+
+
+def test_scenario_show_checks_the_matrix_table(tmp_path):
+    """Issue #13 item 9: ``navbench scenario show`` did not check ``[matrix]``, so an unknown key there passed until
+    ``navbench matrix``."""
+    line = one_line_error(cli("scenario", "show", str(scenario_file(tmp_path, "[matrix]\nchunk = 3\n"))), 2)
+    assert "unknown key matrix.chunk" in line

@@ -40,7 +40,11 @@ def run(args: argparse.Namespace) -> int:
     # Everything that can be wrong in the command line or the file is checked before anything is computed or written.
     plot_path = check_figure_path(args.plot) if args.plot is not None else None
     registry = load_registry(args)
-    scenario, _raw = load_scenario(args.file, registry)
+    scenario, raw = load_scenario(args.file, registry)
+    if "matrix" in raw:  # a matrix file: its [matrix] and [strategies] tables are checked too, as 'matrix' would
+        from navbench.matrix import resolve_matrix
+
+        resolve_matrix(raw, registry, args.file)
 
     start = time.perf_counter()
     truth = get_truth(scenario, registry)
