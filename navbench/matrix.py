@@ -383,6 +383,12 @@ def resolve_matrix(
         if cell.id in seen:
             raise ConfigError(f"two cells have the id {cell.id!r}; give the strategies or sweeps distinct names/labels")
         seen[cell.id] = cell
+    # Every cell's components built once for one run (no truth, nothing computed): a value a component refuses is
+    # an error now, not when its cell starts after others were computed.
+    from navbench.navigation import check_composes
+
+    for cell in cells:
+        check_composes(cell.scenario, cell.strategy, registry, f"cell {cell.id!r}")
 
     config = {
         "matrix": {k: v for k, v in table.items() if k != "sweep"},

@@ -75,13 +75,51 @@ def record_every(filter_rate_hz: float, output_rate_hz: float, key: str = "outpu
     return int(round(ratio))
 
 
+def sensor_models(scenario: Scenario, registry) -> dict[str, Any]:
+    """The scenario's sensor models ``{id: model}``, built from its ``[sensors.*]`` tables (no data yet)."""
+    return {sensor_id: registry.create("sensor", sensor_id, **params)
+            for sensor_id, params in scenario.data["sensors"].items()}
+
+
 def measure_sensors(
     scenario: Scenario, truth: Truth, streams: RunStreams, registry
 ) -> tuple[dict[str, Any], dict[str, SensorData]]:
     """Every sensor of the scenario (the models, and their data for the batch: noise from each run's own streams)."""
-    models = {sensor_id: registry.create("sensor", sensor_id, **params)
-              for sensor_id, params in scenario.data["sensors"].items()}
+    models = sensor_models(scenario, registry)
     return models, {sensor_id: model.measure(truth, streams) for sensor_id, model in models.items()}
+
+
+def compose(scenario: Scenario, strategy: Strategy, streams: RunStreams, registry, models: Mapping[str, Any]):
+    """The strategy's propagator and aiding sources for a batch, ``(propagator, sources, setup)``: what the loop
+    steps. The propagator's rates come from the scenario and its noise model from the simulated IMU unless the
+    strategy sets them. Needs no truth, so :func:`check_composes` can run it before anything is computed."""
+    sc = scenario.data["scenario"]
+    if "imu" not in models:
+        raise ConfigError("sensors.imu: missing; every strategy needs the IMU ([sensors.imu] table)")
+    prop_params = dict(strategy.propagator.params)
+    prop_params.setdefault("imu_rate_hz", sc["imu_rate_hz"])
+    prop_params.setdefault("update_rate_hz", sc["filter_rate_hz"])
+    noise = models["imu"].noise  # the filter's noise model is matched to the simulated IMU unless overridden
+    dt_imu = 1.0 / sc["imu_rate_hz"]
+    prop_params.setdefault("acc_noise_psd", noise.acc_noise_psd(dt_imu))
+    prop_params.setdefault("gyro_noise_psd", noise.gyro_noise_psd(dt_imu))
+    prop_params.setdefault("acc_bias_walk_psd", noise.acc_bias_walk_psd)
+    prop_params.setdefault("gyro_bias_walk_psd", noise.gyro_bias_walk_psd)
+    propagator = registry.create("propagator", strategy.propagator.id, **prop_params)
+    setup = RunSetup(streams.n_runs, streams, scenario.data, registry, propagator, models)
+    sources = [registry.create("aiding", spec.id, setup=setup, **spec.params) for spec in strategy.aiding]
+    return propagator, sources, setup
+
+
+def check_composes(scenario: Scenario, strategy: Strategy, registry, where: str) -> None:
+    """Build the strategy's components for one run (no truth, nothing computed), so that a parameter a component
+    refuses (a range, a missing sensor) is a ConfigError naming ``where`` before any work, not when its cell starts."""
+    from navbench.errors import NavbenchError
+
+    try:
+        compose(scenario, strategy, RunStreams(0, (0,), scenario.name), registry, sensor_models(scenario, registry))
+    except NavbenchError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
 
 
 def initial_nav_state(scenario: Scenario, truth: Truth, streams: RunStreams) -> tuple[NavState, np.ndarray]:
@@ -139,22 +177,10 @@ class NavigationSystem:
 
         if "imu" not in scenario.data["sensors"]:
             raise ConfigError("sensors.imu: missing; every strategy needs the IMU ([sensors.imu] table)")
-        sensor_models, self.sensors = measure_sensors(scenario, truth, streams, registry)
+        models, self.sensors = measure_sensors(scenario, truth, streams, registry)
         self.imu = self.sensors["imu"]
-
-        prop_params = dict(strategy.propagator.params)
-        prop_params.setdefault("imu_rate_hz", sc["imu_rate_hz"])
-        prop_params.setdefault("update_rate_hz", sc["filter_rate_hz"])
-        noise = sensor_models["imu"].noise  # the filter's noise model is matched to the simulated IMU unless overridden
-        dt_imu = 1.0 / sc["imu_rate_hz"]
-        prop_params.setdefault("acc_noise_psd", noise.acc_noise_psd(dt_imu))
-        prop_params.setdefault("gyro_noise_psd", noise.gyro_noise_psd(dt_imu))
-        prop_params.setdefault("acc_bias_walk_psd", noise.acc_bias_walk_psd)
-        prop_params.setdefault("gyro_bias_walk_psd", noise.gyro_bias_walk_psd)
-        self.propagator = registry.create("propagator", strategy.propagator.id, **prop_params)
-
-        setup = RunSetup(streams.n_runs, streams, scenario.data, registry, self.propagator, sensor_models)
-        self.sources = [registry.create("aiding", spec.id, setup=setup, **spec.params) for spec in strategy.aiding]
+        noise = models["imu"].noise
+        self.propagator, self.sources, setup = compose(scenario, strategy, streams, registry, models)
         extra = tuple(block for src in self.sources for block in getattr(src, "extra_states", ()))
         self.layout = ErrorLayout(BASE_ERROR_BLOCKS).extended(extra)
         self.stateful = [s for s in self.sources if isinstance(s, StatefulAidingSource) and s.extra_states]

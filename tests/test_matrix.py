@@ -101,20 +101,20 @@ def test_sweeps_expand_into_cells_with_readable_ids(registry):
         [[matrix.sweep]]
         param = "aiding.vehicle_dynamics.level"
         name = "level"
-        values = [1, 2.5]
+        values = [1, 0.25]
         """)
     plan = plan_of(text, registry)
     ids = [c.id for c in plan.cells]
     # unaided has no vehicle_dynamics source: only the scenario sweep multiplies it (2 cells); vd-l1 gets 2 x 2.
     assert ids == [
         "unaided__sensors.usbl.range_sd_m=0.3", "unaided__sensors.usbl.range_sd_m=0.6",
-        "vd-l1__sensors.usbl.range_sd_m=0.3__level=1", "vd-l1__sensors.usbl.range_sd_m=0.3__level=2.5",
-        "vd-l1__sensors.usbl.range_sd_m=0.6__level=1", "vd-l1__sensors.usbl.range_sd_m=0.6__level=2.5",
+        "vd-l1__sensors.usbl.range_sd_m=0.3__level=1", "vd-l1__sensors.usbl.range_sd_m=0.3__level=0.25",
+        "vd-l1__sensors.usbl.range_sd_m=0.6__level=1", "vd-l1__sensors.usbl.range_sd_m=0.6__level=0.25",
     ]
-    cell = plan.cell("vd-l1__sensors.usbl.range_sd_m=0.6__level=2.5")
+    cell = plan.cell("vd-l1__sensors.usbl.range_sd_m=0.6__level=0.25")
     assert cell.scenario.data["sensors"]["usbl"]["range_sd_m"] == 0.6
     vd = [s for s in cell.strategy.aiding if s.id == "vehicle_dynamics"][0]
-    assert vd.params["level"] == 2.5
+    assert vd.params["level"] == 0.25
     assert cell.scenario.name == "tiny"  # streams are keyed by the name: every cell sees the same draws
     assert len({c.hash for c in plan.cells}) == len(plan.cells)
     # The hash is of what determines the numbers, not of how many runs or how they are chunked.
@@ -470,3 +470,20 @@ def test_damaged_store_files_are_one_line_naming_the_file(tmp_path, registry):
     assert result.returncode == 2, result.stderr
     line = result.stderr.strip()
     assert "\n" not in line and "manifest.json: damaged" in line and "Traceback" not in result.stderr
+
+
+def test_a_component_value_it_refuses_fails_the_plan_before_any_work(tmp_path, registry):
+    """Issue #13 item 9: an aiding source's parameter error (here a VD level the surrogate has no table for) appeared
+    only when its cell started, after the other cells were computed."""
+    text = matrix_text(("unaided", "vd-bad"), extra="""
+        [strategies.vd-bad]
+        aiding = [{ id = "usbl_tight" }, { id = "magnetometer" }, { id = "vehicle_dynamics", level = 7 }]
+        """)
+    with pytest.raises(ConfigError, match=r"cell 'vd-bad': .*level") as info:
+        plan_of(text, registry)
+    assert "\n" not in str(info.value)
+    matrix = tmp_path / "m.toml"
+    matrix.write_text(text)
+    result = cli("matrix", str(matrix), "--out", str(tmp_path / "out"), "--workers", "1", "--quiet")
+    assert result.returncode == 2 and "cell 'vd-bad'" in result.stderr
+    assert not (tmp_path / "out").exists()  # nothing computed, nothing written
