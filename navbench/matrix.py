@@ -33,6 +33,7 @@ from __future__ import annotations
 import copy
 import inspect
 import itertools
+import os
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -406,9 +407,50 @@ def resolve_matrix(
     )
 
 
+#: Working memory of one run in a work unit, per IMU sample of the mission (bytes): the IMU increments and the other
+#: sensors' data (~48 B per sample) about five times over, measured as the worker's peak RSS (paper mission, 200 s at
+#: 100 Hz: ≈ 4.5 MB per run at 100-150 runs per unit, plus ≈ 200 MB of interpreter and libraries).
+UNIT_BYTES_PER_RUN_SAMPLE = 240.0
+UNIT_BASE_BYTES = 300e6
+
+
+def unit_memory_bytes(plan: MatrixPlan, runs: int | None = None) -> float:
+    """Estimated peak memory of one work unit of ``runs`` runs (default ``plan.chunk_runs``), bytes."""
+    sc = plan.scenario.data["scenario"]
+    samples = sc["duration_s"] * sc["imu_rate_hz"]
+    return UNIT_BASE_BYTES + (plan.chunk_runs if runs is None else runs) * UNIT_BYTES_PER_RUN_SAMPLE * samples
+
+
+def check_unit_memory(plan: MatrixPlan, workers: int, available_bytes: float | None) -> None:
+    """Refuse a chunk size whose units, ``workers`` at a time, would not fit in ``available_bytes`` (None: unknown,
+    not checked), with the largest ``chunk_runs`` that would."""
+    if available_bytes is None:
+        return
+    workers = max(1, min(workers, plan.n_units))
+    need = workers * unit_memory_bytes(plan)
+    if need <= available_bytes:
+        return
+    per_run = unit_memory_bytes(plan, 1) - UNIT_BASE_BYTES
+    fit = int((available_bytes / workers - UNIT_BASE_BYTES) // per_run)
+    advice = f"use --chunk-runs {fit} or fewer" if fit >= 1 else "use fewer --workers"
+    free_gb = available_bytes / 1e9
+    raise ConfigError(f"matrix.chunk_runs = {plan.chunk_runs}: {workers} work unit(s) at once need about "
+                      f"{need / 1e9:.1f} GB ({per_run / 1e6:.2f} MB per run), more than the {free_gb:.1f} GB this "
+                      f"machine has free; {advice}")
+
+
+def available_memory_bytes() -> float | None:
+    """Free physical memory of this machine (bytes), or None where the OS does not say."""
+    try:
+        return float(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, ValueError, OSError):
+        return None
+
+
 def load_matrix(path: str | Path, registry, **overrides: Any) -> MatrixPlan:
     """Load, validate and expand a matrix file (see :func:`resolve_matrix` for ``overrides``)."""
     return resolve_matrix(load_toml(path), registry, str(path), **overrides)
 
 
-__all__ = ["Cell", "MatrixPlan", "Sweep", "WorkUnit", "format_value", "load_matrix", "resolve_matrix", "safe_id"]
+__all__ = ["Cell", "MatrixPlan", "Sweep", "WorkUnit", "available_memory_bytes", "check_unit_memory", "format_value",
+           "load_matrix", "resolve_matrix", "safe_id", "unit_memory_bytes"]

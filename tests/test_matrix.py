@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -487,3 +488,21 @@ def test_a_component_value_it_refuses_fails_the_plan_before_any_work(tmp_path, r
     result = cli("matrix", str(matrix), "--out", str(tmp_path / "out"), "--workers", "1", "--quiet")
     assert result.returncode == 2 and "cell 'vd-bad'" in result.stderr
     assert not (tmp_path / "out").exists()  # nothing computed, nothing written
+
+
+def test_a_chunk_that_cannot_fit_in_memory_is_refused_with_one_that_does(registry):
+    """Issue #13 item 9: one 100 000-run chunk failed every cell with MemoryError, without an estimate beforehand."""
+    from navbench.matrix import UNIT_BASE_BYTES, check_unit_memory, unit_memory_bytes
+
+    plan = plan_of(matrix_text(("unaided",), runs=100_000, chunk_runs=100_000), registry)
+    per_run = unit_memory_bytes(plan, 1) - UNIT_BASE_BYTES  # 8 s at 100 Hz: 800 samples x 240 B
+    assert per_run == pytest.approx(800 * 240.0)
+    available = 8e9
+    with pytest.raises(ConfigError, match=r"matrix.chunk_runs = 100000: 1 work unit\(s\) at once need about 19\.5 GB "
+                                          r".*more than the 8\.0 GB this machine has free; use --chunk-runs "
+                                          r"(\d+) or fewer") as info:
+        check_unit_memory(plan, workers=4, available_bytes=available)  # 1 unit per cell: 1 at a time
+    fit = int(re.search(r"--chunk-runs (\d+)", str(info.value)).group(1))
+    assert unit_memory_bytes(plan, fit) <= available < unit_memory_bytes(plan, fit + 1)
+    check_unit_memory(plan_of(matrix_text(("unaided",), runs=100_000, chunk_runs=fit), registry), 1, available)
+    check_unit_memory(plan, workers=2, available_bytes=None)  # unknown: not checked

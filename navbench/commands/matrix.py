@@ -34,20 +34,23 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
+    import os
     import sys
     from pathlib import Path
 
     from navbench.commands import load_registry
     from navbench.executors import Progress, make_executor, run_matrix
-    from navbench.matrix import load_matrix
+    from navbench.matrix import available_memory_bytes, check_unit_memory, load_matrix
     from navbench.store import ResultStore
 
     # Everything is validated before the store is touched: a bad file writes nothing.
     registry = load_registry(args)
     plan = load_matrix(args.file, registry, runs=args.runs, seed=args.seed, chunk_runs=args.chunk_runs,
                        plugin_modules=tuple(getattr(args, "plugin_modules", None) or ()))
-    executor = make_executor(args.executor or ("dask" if args.scheduler else "local"),
-                             workers=args.workers, scheduler=args.scheduler, registry=registry)
+    kind = args.executor or ("dask" if args.scheduler else "local")
+    if kind == "local":  # a Dask cluster's memory is its own; locally, units that cannot fit are refused up front
+        check_unit_memory(plan, args.workers or os.cpu_count() or 1, available_memory_bytes())
+    executor = make_executor(kind, workers=args.workers, scheduler=args.scheduler, registry=registry)
     out = Path(args.out) if args.out else Path("results") / Path(args.file).stem
     store = ResultStore.open(out, plan, registry, resume=not args.no_resume, overwrite=args.overwrite,
                              session={"argv": sys.argv[1:], "executor": executor.name})
