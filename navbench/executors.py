@@ -23,7 +23,7 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from navbench.errors import ConfigError
+from navbench.errors import ConfigError, EnvironmentProblem
 from navbench.matrix import MatrixPlan, WorkUnit
 
 EXECUTORS = ("local", "dask")
@@ -221,7 +221,8 @@ class DaskExecutor:
             try:
                 self._client = Client(self.address, timeout="30s")
             except (OSError, TimeoutError) as exc:
-                raise ConfigError(f"--scheduler {self.address}: cannot connect ({exc})") from None
+                raise EnvironmentProblem(f"--scheduler {self.address}: cannot connect ({exc}); check the address and "
+                                         "that the scheduler is running") from None
         else:
             # One single-threaded worker process per core: the units are numpy-bound and hold the GIL.
             self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,

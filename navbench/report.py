@@ -675,8 +675,9 @@ def headline_table(runs, summaries: Mapping[str, CellSummary], cells: Mapping[st
         rows.append({
             "metric": metric, "strategy": cell.strategy, "navbench": float(value), "paper": paper, "unit": unit,
             "ci_low": float(ci[0]), "ci_high": float(ci[1]), "vs_paper": relative_difference(value, paper),
-            "differs": differs(value, paper), "paper_says": claim.says if claim else "",
-            "paper_where": claim.where if claim else "", "cell": cell.id, "baseline": base or "",
+            # A cell that is not one of the paper's filters (a DVL, a current state) is not quoted the paper's claims.
+            "differs": differs(value, paper), "paper_says": claim.says if claim and cell.paper_filter else "",
+            "paper_where": claim.where if claim and cell.paper_filter else "", "cell": cell.id, "baseline": base or "",
             "runs": n if n is not None else cell.n_used,
         })
 

@@ -157,3 +157,12 @@ def test_scenario_show_checks_the_matrix_table(tmp_path):
     ``navbench matrix``."""
     line = one_line_error(cli("scenario", "show", str(scenario_file(tmp_path, "[matrix]\nchunk = 3\n"))), 2)
     assert "unknown key matrix.chunk" in line
+
+
+def test_a_report_out_that_is_a_file_is_bad_input(tmp_path):
+    """Item 7: ``navbench report --out FILE`` gave the raw system message (exit 1, then 3)."""
+    target = tmp_path / "a-file"
+    target.write_text("keep me")
+    (tmp_path / "store").mkdir()
+    line = one_line_error(cli("report", str(tmp_path / "store"), "--no-mission", "--out", str(target)), 2)
+    assert f"--out {target}: exists and is not a directory" in line and target.read_text() == "keep me"

@@ -26,8 +26,11 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from navbench.commands import load_registry
+    from navbench.errors import ConfigError
     from navbench.report import build_report
 
+    if args.out is not None and Path(args.out).exists() and not Path(args.out).is_dir():
+        raise ConfigError(f"--out {args.out}: exists and is not a directory")
     registry = None if args.no_mission else load_registry(args)
     report = build_report(Path(args.results_dir), args.out, registry=registry, baseline=args.baseline,
                           mission=not args.no_mission)
