@@ -166,3 +166,12 @@ def test_a_report_out_that_is_a_file_is_bad_input(tmp_path):
     (tmp_path / "store").mkdir()
     line = one_line_error(cli("report", str(tmp_path / "store"), "--no-mission", "--out", str(target)), 2)
     assert f"--out {target}: exists and is not a directory" in line and target.read_text() == "keep me"
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(sys.platform != "linux", reason="the table's environment cases use Linux paths (/sys)")
+def test_every_bad_input_and_fault_of_the_reliability_table_behaves_as_documented():
+    """benchmarks/reliability.py: every case of docs/reliability.md (≈ 3.5 min) — exit code, one line, nothing lost."""
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "reliability.py"
+    result = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=1200)
+    assert result.returncode == 0, result.stdout[-4000:] + result.stderr[-2000:]
