@@ -47,7 +47,7 @@ from navbench.strategy import ComponentSpec, Strategy, resolve_strategy
 
 MATRIX_FIELDS = {
     "strategies": Field(list, None),
-    "runs": Field(int, 300, minimum=1, maximum=10_000_000),
+    "runs": Field(int, 300, minimum=1, maximum=1_000_000),  # planning stays under a second (1M runs: 0.1 s)
     "seed": Field(int, 0, minimum=0, maximum=2**63 - 1),
     "output_rate_hz": Field(float, 10.0, minimum=0.0, exclusive_minimum=True),
     "chunk_runs": Field(int, 25, minimum=1, maximum=100_000),

@@ -175,3 +175,10 @@ def test_every_bad_input_and_fault_of_the_reliability_table_behaves_as_documente
     script = Path(__file__).resolve().parents[1] / "benchmarks" / "reliability.py"
     result = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=1200)
     assert result.returncode == 0, result.stdout[-4000:] + result.stderr[-2000:]
+
+
+def test_a_huge_run_count_is_refused_at_once(tmp_path):
+    """Issue #13 item 9: ``--runs 10000000`` spent 40 s and 3 GB planning before anything happened."""
+    matrix = scenario_file(tmp_path, "[matrix]\nstrategies = [\"unaided\"]\nsettle_s = 2.0\n")
+    line = one_line_error(cli("matrix", str(matrix), "--runs", "10000000", "--out", str(tmp_path / "o")), 2)
+    assert "--runs = 10000000: must be <= 1000000" in line and not (tmp_path / "o").exists()
