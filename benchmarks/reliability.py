@@ -344,6 +344,12 @@ def cases() -> list[Case]:
              ["-p", "navbench_reliability_fake", "matrix", "f.toml", "--out", "s", "--workers", "1", "--quiet"], 0,
              setup=matrix_with('["nan"]', FAKE_STRATEGIES),
              check=stdout_has("diverged   2")),
+        Case("the report of a cell whose runs all diverged (no numpy warnings)",
+             ["-p", "navbench_reliability_fake", "report", "s", "--no-mission", "--out", "r"], 0,
+             setup=lambda d: (matrix_with('["unaided", "nan"]', FAKE_STRATEGIES)(d),
+                              cli(["-p", "navbench_reliability_fake", "matrix", "f.toml", "--out", "s", "--workers",
+                                   "1", "--quiet"], d)),
+             check=lambda _d, r: None if "Warning" not in r.stderr else "a warning on stderr"),
     ]
 
 

@@ -213,10 +213,11 @@ def pooled_rms(per_run_rms: np.ndarray) -> float:
     """RMS over all runs and samples from per-run RMS values (N,) → float: ``sqrt(mean(r²))``.
 
     Every run of a cell has the same time grid, so this is exactly the RMS of all (run, time) samples pooled; NaN
-    runs (none expected) are left out.
+    runs (none expected) are left out. No finite run (every run diverged): NaN, quietly.
     """
     r = np.asarray(per_run_rms, dtype=float)
-    return float(np.sqrt(np.nanmean(r**2)))
+    r = r[np.isfinite(r)]
+    return float(np.sqrt(np.mean(r**2))) if r.size else float("nan")
 
 
 def window_change(err: np.ndarray, time_s: np.ndarray, window_s: tuple[float, float]) -> np.ndarray:

@@ -1016,13 +1016,35 @@ class Report:
                 "checks": len(checks), "checks_hold": len(checks) - int(checks["differs"].sum())}
 
 
+def check_report_out(out: Path, manifest: Mapping[str, Any], overwrite: bool = False) -> None:
+    """Refuse to write a report over another matrix's report, or into a non-empty directory that holds no report,
+    unless ``overwrite`` (rewriting the report of the same matrix configuration is the normal, allowed case)."""
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out}: exists and is not a directory")
+    if overwrite or not out.is_dir() or not any(out.iterdir()):
+        return
+    provenance = out / "provenance.json"
+    if not provenance.exists():
+        raise ConfigError(f"--out {out}: the directory is not empty and holds no navbench report (no "
+                          f"provenance.json); add --overwrite to write into it, or choose another --out")
+    try:
+        stored = json.loads(provenance.read_text()).get("config_hash")
+    except (OSError, ValueError):
+        stored = None
+    if stored != manifest.get("config_hash"):
+        raise ConfigError(f"--out {out}: holds the report of another matrix (config {stored} there, "
+                          f"{manifest.get('config_hash')} here); add --overwrite to replace it, or choose another "
+                          "--out")
+
+
 def build_report(results_dir: str | Path, out_dir: str | Path | None = None, *, registry=None,
-                 baseline: str = DEFAULT_BASELINE, mission: bool = True) -> Report:
+                 baseline: str = DEFAULT_BASELINE, mission: bool = True, overwrite: bool = False) -> Report:
     """Read the store at ``results_dir`` and write the report into ``out_dir`` (default ``results_dir/report``).
 
     registry: components (for the mission figure's truth and sensors; default: the installed plugins) ·
     baseline: strategy the others are compared with · mission: draw Fig. 3 (needs the plant plugin; the truth
-    comes from the cache, else it is recomputed). Raises ConfigError if the store has no complete cell.
+    comes from the cache, else it is recomputed) · overwrite: see :func:`check_report_out`. Raises ConfigError if
+    the store has no complete cell.
     """
     import pandas as pd
 
@@ -1031,6 +1053,7 @@ def build_report(results_dir: str | Path, out_dir: str | Path | None = None, *, 
     results_dir = Path(results_dir)
     manifest = read_manifest(results_dir)
     out = Path(out_dir) if out_dir is not None else results_dir / "report"
+    check_report_out(out, manifest, overwrite)
     complete = list_cells(results_dir)
     if not complete:
         raise ConfigError(f"{results_dir}: no complete cell to report on (status {manifest.get('status')!r}); run "

@@ -182,3 +182,29 @@ def test_a_huge_run_count_is_refused_at_once(tmp_path):
     matrix = scenario_file(tmp_path, "[matrix]\nstrategies = [\"unaided\"]\nsettle_s = 2.0\n")
     line = one_line_error(cli("matrix", str(matrix), "--runs", "10000000", "--out", str(tmp_path / "o")), 2)
     assert "--runs = 10000000: must be <= 1000000" in line and not (tmp_path / "o").exists()
+
+
+def test_a_report_never_replaces_another_matrixs_report_silently(tmp_path):
+    """Item 1 for ``report``: a report written over another matrix's report (or into a foreign directory) replaced
+    its files without a word."""
+    first, other = scenario_file(tmp_path, "[matrix]\nstrategies = [\"unaided\"]\nruns = 2\nsettle_s = 2.0\n"), None
+    other_dir = tmp_path / "other"
+    other_dir.mkdir()
+    other = scenario_file(other_dir, "[matrix]\nstrategies = [\"unaided\"]\nruns = 2\nsettle_s = 3.0\n")
+    for matrix, store in ((first, tmp_path / "s1"), (other, tmp_path / "s2")):
+        assert cli("matrix", str(matrix), "--out", str(store), "--workers", "1", "--quiet").returncode == 0
+    report = tmp_path / "report"
+    assert cli("report", str(tmp_path / "s1"), "--no-mission", "--out", str(report)).returncode == 0
+    kept = (report / "summary.md").read_bytes()
+    again = cli("report", str(tmp_path / "s1"), "--no-mission", "--out", str(report))  # the same matrix: allowed
+    assert again.returncode == 0, again.stderr
+    line = one_line_error(cli("report", str(tmp_path / "s2"), "--no-mission", "--out", str(report)), 2)
+    assert "holds the report of another matrix" in line and "--overwrite" in line
+    assert (report / "summary.md").read_bytes() == kept
+    foreign = tmp_path / "notes"
+    foreign.mkdir()
+    (foreign / "mine.txt").write_text("mine")
+    line = one_line_error(cli("report", str(tmp_path / "s1"), "--no-mission", "--out", str(foreign)), 2)
+    assert "holds no navbench report" in line and (foreign / "mine.txt").read_text() == "mine"
+    replaced = cli("report", str(tmp_path / "s2"), "--no-mission", "--out", str(report), "--overwrite")
+    assert replaced.returncode == 0, replaced.stderr

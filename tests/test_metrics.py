@@ -275,3 +275,13 @@ def test_anees_and_coverage_see_an_overconfident_filter():
     exclude[:50] = True
     half = metrics.average_nees(nees, 2, time_s, 5.0, 20.0, exclude=exclude)[0]
     assert half == pytest.approx(np.mean(nees[50:, (time_s >= 5.0) & (time_s <= 20.0)]) / 2, rel=1e-12)
+
+
+def test_pooled_rms_of_a_cell_whose_runs_all_diverged_is_nan_without_a_warning():
+    """Issue #13 item 9: the report printed numpy's "Mean of empty slice" for such a cell."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert np.isnan(metrics.pooled_rms(np.full(3, np.nan)))
+        assert metrics.pooled_rms(np.array([3.0, np.nan, 4.0])) == pytest.approx(np.sqrt(12.5))

@@ -19,6 +19,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help="strategy the others are compared with (default: unaided, the paper's baseline)")
     parser.add_argument("--no-mission", action="store_true",
                         help="skip the mission figure (Fig. 3), which needs the scenario's truth")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="write over another matrix's report, or into a non-empty directory that is not a report")
     return parser
 
 
@@ -27,13 +29,18 @@ def run(args: argparse.Namespace) -> int:
 
     from navbench.commands import load_registry
     from navbench.errors import ConfigError
-    from navbench.report import build_report
+    from navbench.report import build_report, check_report_out
+    from navbench.store import read_manifest
 
-    if args.out is not None and Path(args.out).exists() and not Path(args.out).is_dir():
-        raise ConfigError(f"--out {args.out}: exists and is not a directory")
+    results_dir = Path(args.results_dir)
+    out = Path(args.out) if args.out else results_dir / "report"
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out}: exists and is not a directory")
+    # Checked before the plugins load and anything is drawn: a refused --out writes nothing.
+    check_report_out(out, read_manifest(results_dir), args.overwrite)
     registry = None if args.no_mission else load_registry(args)
-    report = build_report(Path(args.results_dir), args.out, registry=registry, baseline=args.baseline,
-                          mission=not args.no_mission)
+    report = build_report(results_dir, args.out, registry=registry, baseline=args.baseline,
+                          mission=not args.no_mission, overwrite=args.overwrite)
     headline = report.headline
     stated = headline[headline["paper"].notna()] if len(headline) else headline
     counts = report.counts()
