@@ -138,6 +138,12 @@ def equal_to_clean(name: str = "store"):
     return check
 
 
+def _copy(src: Path, dst: Path) -> None:
+    import shutil
+
+    shutil.copytree(src, dst)
+
+
 def flip(path: Path, offset_from_end: int = 100) -> None:
     data = bytearray(path.read_bytes())
     data[-offset_from_end] ^= 0x01
@@ -303,6 +309,12 @@ def cases() -> list[Case]:
              ["matrix", "m.toml", "--out", "store", "--workers", "1", "--quiet"], 0, setup=lambda d: store(d),
              check=both(unchanged(), stdout_has("computed 0 unit(s)"))),
         Case("a second writer on the same store", [], 2, run=second_writer, check=unchanged()),
+        Case("a report over another matrix's report", ["report", "other", "--no-mission", "--out", "r"], 2,
+             setup=lambda d: (store(d), write(d / "o.toml", MATRIX.replace("settle_s = 2.0", "settle_s = 3.0")),
+                              cli(["matrix", "o.toml", "--out", "other", "--workers", "1", "--quiet"], d),
+                              cli(["report", "store", "--no-mission", "--out", "r"], d),
+                              _copy(d / "r", d / "r.before")),
+             check=lambda d, _r: None if snapshot(d / "r") == snapshot(d / "r.before") else "the report changed"),
         Case("one flipped bit in runs.parquet", ["report", "store", "--no-mission", "--out", "r"], 2,
              setup=lambda d: flip(store(d) / "runs.parquet")),
         Case("one flipped bit in a cell file, then resume",
