@@ -284,6 +284,9 @@ def cases() -> list[Case]:
                  [strategies.bad]
                  aiding = [{ id = "usbl_tight" }, { id = "magnetometer" }, { id = "vehicle_dynamics", level = 7 }]
                  """))),
+        Case("a sensor rate that does not divide the filter rate (20 Hz at 50 Hz)", ["matrix", "m.toml"], 2,
+             setup=lambda d: write(d / "m.toml", MATRIX.replace("[sensors.magnetometer]",
+                                                                "[sensors.magnetometer]\nrate_hz = 20.0"))),
         Case("a strategy needs a sensor the scenario lacks", ["matrix", "m.toml"], 2,
              setup=lambda d: write(d / "m.toml", MATRIX.replace("[sensors.usbl]\ntransponder_e_m = [0.0, 200.0, 0.0]"
                                                                 "\noutages_s = [[3.0, 5.0]]\n", ""))),

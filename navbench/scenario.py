@@ -143,7 +143,7 @@ def resolve_scenario(raw: Mapping[str, Any], registry, source: str = "") -> Scen
                 f"{path}.outages_s", sensors[sensor_id]["outages_s"], 0.0, duration
             )
         if factory is not None:
-            _check_sensor(path, factory, sensors[sensor_id], scenario["imu_rate_hz"])
+            _check_sensor(path, factory, sensors[sensor_id], scenario["imu_rate_hz"], scenario["filter_rate_hz"])
 
     data = {"scenario": scenario, "truth": truth, "initial_error": initial_error, "sensors": sensors}
     return Scenario(data=data, key=content_hash(data), source=source)
@@ -159,9 +159,10 @@ def _component(registry, kind: str, id: str, key: str):
                           f"{did_you_mean(id, known)}") from None
 
 
-def _check_sensor(path: str, factory, params: Mapping[str, Any], imu_rate_hz: float) -> None:
+def _check_sensor(path: str, factory, params: Mapping[str, Any], imu_rate_hz: float, filter_rate_hz: float) -> None:
     """Build the sensor once, so that its own range checks run now rather than after the truth is computed, and
-    check that its sample rate divides the truth (IMU) grid."""
+    check that its sample rate divides the truth (IMU) grid and, for a sensor no faster than the filter, the filter
+    rate: the filter reads a sample at a filter step only, so one between steps would be lost without a word."""
     try:
         sensor = factory(**params)
     except ConfigError:
@@ -174,6 +175,11 @@ def _check_sensor(path: str, factory, params: Mapping[str, Any], imu_rate_hz: fl
         if abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
             raise ConfigError(f"{path}.rate_hz = {rate_hz!r}: must divide scenario.imu_rate_hz ({imu_rate_hz!r}) "
                               "into a whole number of IMU intervals (sensors sample the truth grid)")
+        steps = filter_rate_hz / rate_hz
+        if rate_hz <= filter_rate_hz and abs(steps - round(steps)) > 1e-9 * steps:
+            raise ConfigError(f"{path}.rate_hz = {rate_hz!r}: must divide scenario.filter_rate_hz "
+                              f"({filter_rate_hz!r}): the filter reads samples at its steps only, and the samples "
+                              "between them would be lost")
 
 
 def load_scenario(path: str | Path, registry) -> tuple[Scenario, dict[str, Any]]:

@@ -152,6 +152,9 @@ BAD = [
      ("truth.integrator_rate_hz = 150.0", "must be a whole multiple of scenario.imu_rate_hz (100.0)")),
     ("sensor-rate-ratio", ("sensors", "usbl", "rate_hz"), 3.0,
      ("sensors.usbl.rate_hz = 3.0", "must divide scenario.imu_rate_hz (100.0) into a whole number")),
+    # issue #13: 20 Hz divides the 100 Hz truth grid but not the 50 Hz filter: every other sample was lost unsaid
+    ("sensor-rate-not-dividing-the-filter", ("sensors", "magnetometer", "rate_hz"), 20.0,
+     ("sensors.magnetometer.rate_hz = 20.0", "must divide scenario.filter_rate_hz (50.0)", "would be lost")),
     ("duration-fractional-step", ("scenario", "duration_s"), 200.01,
      ("scenario.duration_s = 200.01", "whole number of filter intervals (1 / scenario.filter_rate_hz = 0.02 s)")),
 ]
