@@ -358,7 +358,7 @@ def cases() -> list[Case]:
         Case("NaN residuals: runs flagged diverged, no RMS shown",
              ["-p", "navbench_reliability_fake", "matrix", "f.toml", "--out", "s", "--workers", "1", "--quiet"], 0,
              setup=matrix_with('["nan"]', FAKE_STRATEGIES),
-             check=stdout_has("diverged   2")),
+             check=both(stdout_has("diverged   2"), stdout_has("– m  yaw RMS       – deg"))),
         Case("the report of a cell whose runs all diverged (no numpy warnings)",
              ["-p", "navbench_reliability_fake", "report", "s", "--no-mission", "--out", "r"], 0,
              setup=lambda d: (matrix_with('["unaided", "nan"]', FAKE_STRATEGIES)(d),
