@@ -180,7 +180,7 @@ class NavigationSystem:
         models, self.sensors = measure_sensors(scenario, truth, streams, registry)
         self.imu = self.sensors["imu"]
         noise = models["imu"].noise
-        self.propagator, self.sources, setup = compose(scenario, strategy, streams, registry, models)
+        self.propagator, self.sources, _setup = compose(scenario, strategy, streams, registry, models)
         extra = tuple(block for src in self.sources for block in getattr(src, "extra_states", ()))
         self.layout = ErrorLayout(BASE_ERROR_BLOCKS).extended(extra)
         self.stateful = [s for s in self.sources if isinstance(s, StatefulAidingSource) and s.extra_states]
