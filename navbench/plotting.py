@@ -59,7 +59,12 @@ def new_figure(width_in: float, height_in: float) -> Figure:
 
 
 def save_figure(fig: Figure, path: str | Path, dpi: int = 130) -> Path:
-    """Write ``fig`` to ``path`` (format from the extension, parent folders created), atomically; returns the path."""
+    """Write ``fig`` to ``path`` (format from the extension, parent folders created), atomically; returns the path.
+
+    A PNG is stored with a 256-colour palette (Pillow, matplotlib's own dependency; no dithering): the figures are
+    line plots on white, so it looks the same and is about a third of the size, which keeps a self-contained report
+    of a 20-cell sweep, whose index.html embeds every figure, under 5 MB.
+    """
     path = check_figure_path(path, "figure path")
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
@@ -68,12 +73,24 @@ def save_figure(fig: Figure, path: str | Path, dpi: int = 130) -> Path:
         # SVG text as <text>, not outlines: searchable, editable and smaller.
         with rc_context({"svg.fonttype": "none"}):
             fig.savefig(tmp, format=FIGURE_FORMATS[path.suffix.lower()], dpi=dpi)
+        if path.suffix.lower() == ".png":
+            _to_palette_png(tmp)
         os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; a figure gets the permissions open() would give
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def _to_palette_png(path: str) -> None:
+    """Rewrite the PNG at ``path`` with a 256-colour palette (median cut, no dithering, optimised)."""
+    from PIL import Image
+
+    with Image.open(path) as image:
+        palette = image.convert("RGB").quantize(colors=256, method=Image.Quantize.MEDIANCUT,
+                                                dither=Image.Dither.NONE)
+    palette.save(path, format="PNG", optimize=True)
 
 
 def _umask() -> int:

@@ -546,3 +546,30 @@ def test_a_missing_number_is_never_an_agreement():
     assert not differs(2.4, 2.5) and differs(4.0, 2.5)
     text, html = _verdict({"paper": 2.5, "navbench": float("nan"), "differs": True, "vs_paper": float("nan")})
     assert text.startswith("MISSING") and "agrees" not in html
+
+
+def test_report_figures_are_palette_pngs_that_look_the_same(tmp_path):
+    """save_figure stores PNGs with a 256-colour palette (a 20-cell sweep report embedded every figure at 6-10 MB):
+    the same picture as matplotlib's RGBA file up to the palette's rounding, and smaller."""
+    import numpy as np
+    from PIL import Image
+
+    from navbench.plotting import new_figure, save_figure
+
+    fig = new_figure(6.0, 3.0)
+    ax = fig.add_subplot()
+    t = np.linspace(0.0, 200.0, 2001)
+    for k in range(8):
+        ax.plot(t, np.sin(t / (10 + k)) + k, label=f"cell {k}")
+    ax.axvspan(90, 110, color="tab:orange", alpha=0.2)
+    ax.legend()
+    plain = tmp_path / "plain.png"
+    fig.savefig(plain, dpi=130)
+    palette = save_figure(fig, tmp_path / "palette.png")
+    with Image.open(palette) as a, Image.open(plain) as b:
+        assert a.mode == "P" and a.size == b.size
+        diff = np.abs(np.asarray(a.convert("RGB"), float) - np.asarray(b.convert("RGB"), float))
+    # Median cut over a few hundred colours of anti-aliased lines: a typical pixel is off by a grey level or two;
+    # a wrong palette, a lost alpha composite or a shifted image would be off by tens on many pixels.
+    assert np.mean(diff) < 1.0 and np.percentile(diff, 99.5) < 24
+    assert palette.stat().st_size < 0.7 * plain.stat().st_size
