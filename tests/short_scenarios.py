@@ -11,6 +11,23 @@ from navbench.scenario import resolve_scenario
 
 PAPER_TOML = Path(__file__).resolve().parent.parent / "benchmarks" / "morgado2014.toml"
 
+#: An 8 s scenario with every paper sensor and two short USBL outages: the harness and CLI tests' matrix base.
+TINY_SCENARIO = """
+[scenario]
+name = "tiny"
+duration_s = 8.0
+imu_rate_hz = 100.0
+filter_rate_hz = 50.0
+[truth]
+plant = "infante"
+[sensors.imu]
+[sensors.magnetometer]
+[sensors.usbl]
+transponder_e_m = [0.0, 200.0, 0.0]
+outages_s = [[3.0, 5.0], [6.0, 7.0]]
+[sensors.actuators]
+"""
+
 
 def paper_scenario(duration_s: float | None = None, name: str | None = None, **sensor_overrides):
     """The paper's scenario, optionally shortened (outages and current windows clipped to fit)."""

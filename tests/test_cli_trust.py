@@ -12,21 +12,9 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+from short_scenarios import TINY_SCENARIO
 
-SCENARIO = """
-[scenario]
-name = "tiny"
-duration_s = 8.0
-imu_rate_hz = 100.0
-filter_rate_hz = 50.0
-[truth]
-plant = "infante"
-[sensors.imu]
-[sensors.magnetometer]
-[sensors.usbl]
-transponder_e_m = [0.0, 200.0, 0.0]
-[sensors.actuators]
-"""
+SCENARIO = TINY_SCENARIO
 
 
 @pytest.fixture(autouse=True)

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from short_scenarios import TINY_SCENARIO
 
 from navbench.errors import ConfigError, NavbenchError
 from navbench.executors import DaskExecutor, ProcessExecutor, Progress, SerialExecutor, run_matrix
@@ -28,21 +29,7 @@ from navbench.store import ResultStore, read_manifest
 
 ROOT = Path(__file__).resolve().parents[1]
 
-SCENARIO = """
-[scenario]
-name = "tiny"
-duration_s = 8.0
-imu_rate_hz = 100.0
-filter_rate_hz = 50.0
-[truth]
-plant = "infante"
-[sensors.imu]
-[sensors.magnetometer]
-[sensors.usbl]
-transponder_e_m = [0.0, 200.0, 0.0]
-outages_s = [[3.0, 5.0], [6.0, 7.0]]
-[sensors.actuators]
-"""
+SCENARIO = TINY_SCENARIO
 
 
 def matrix_text(strategies=("unaided", "vd-l0"), runs=8, chunk_runs=25, extra=""):
