@@ -259,12 +259,12 @@ class ResultStore:
             path = self.cell_path(cell.id)
             header = _dataset_header(path) if path.exists() else None
             chunk_dir = self.cells_dir / cell.id
-            if header is not None and header == (cell.hash, wanted) and self._intact(path):
+            if header is not None and not self._intact(path):
+                header = None  # changed since written (its sha256 is not the manifest's): recomputed
+            if header is not None and header == (cell.hash, wanted):
                 shutil.rmtree(chunk_dir, ignore_errors=True)  # left over if killed between assembly and cleanup
                 self._mark_complete(cell, reused=True)
                 continue
-            if header is not None and not self._intact(path):
-                header = None  # changed since written (its sha256 is not the manifest's): recomputed
             if header is not None and header[0] == cell.hash:
                 self._split_cell(cell, set(header[1]))
             path.unlink(missing_ok=True)
