@@ -24,11 +24,11 @@ import json
 import os
 import shutil
 import subprocess
-import tempfile
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
+from navbench.atomic import write_atomically
 from navbench.errors import ConfigError, NavbenchError
 
 STORE_FORMAT = "navbench-store/1"
@@ -42,16 +42,23 @@ def utc_now() -> str:
 
 
 def _atomic_bytes(path: Path, write) -> None:
-    """Call ``write(tmp_path)`` then rename onto ``path`` (same directory, so the rename is atomic)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """Call ``write(tmp_path)`` then rename onto ``path`` (:func:`navbench.atomic.write_atomically`)."""
+    write_atomically(path, write)
+
+
+def write_atomic(ds, path: str | Path) -> Path:
+    """Write a dataset to ``path`` (netCDF) through a temporary file in the same directory and an atomic rename."""
+    return write_atomically(path, lambda tmp: ds.to_netcdf(tmp, engine="scipy"))
+
+
+def open_dataset(path: str | Path):
+    """Open a cell dataset fully into memory (the file is closed on return)."""
+    import xarray as xr
+
+    with xr.open_dataset(path, engine="scipy") as ds:
+        out = ds.load()
+    out["diverged"] = out["diverged"].astype(bool)
+    return out
 
 
 def sha256_file(path: Path) -> str:
@@ -286,8 +293,6 @@ class ResultStore:
 
     def _split_cell(self, cell, have: set[int]) -> None:
         """Keep the chunks of the current plan that an existing cell file (same hash, other runs) covers."""
-        from navbench.results import open_dataset, write_atomic
-
         ds = open_dataset(self.cell_path(cell.id))
         for runs in self._plan.chunks():
             if set(runs) <= have:
@@ -321,8 +326,6 @@ class ResultStore:
 
     # -- writing -----------------------------------------------------------------------------------------------------
     def write_chunk(self, cell, runs: tuple[int, ...], ds, compute_s: float, peak_rss_mb: float | None = None) -> None:
-        from navbench.results import write_atomic
-
         if ds.attrs.get("cell_hash") != cell.hash or tuple(int(r) for r in ds["run"].values) != tuple(runs):
             raise NavbenchError(f"cell {cell.id!r} runs {runs[0]}-{runs[-1]}: the worker returned another unit")
         write_atomic(ds, self.chunk_path(cell.id, runs))
@@ -340,8 +343,6 @@ class ResultStore:
     def finish_cell(self, cell):
         """Assemble the cell's chunks (in run order) into its dataset and table; returns the table."""
         import xarray as xr
-
-        from navbench.results import write_atomic
 
         chunks = self._plan.chunks()
         parts = []
@@ -387,8 +388,6 @@ class ResultStore:
                 if any(f"pos_rms_{name}_m" not in table for name in windows):
                     raise KeyError("per-window columns")
             except Exception:  # missing, damaged or stale: recompute from the cell dataset
-                from navbench.results import open_dataset
-
                 ds = open_dataset(self.cell_path(cell.id))
                 table = self._run_table(cell, ds)
                 write_parquet_atomic(table, path)
@@ -459,6 +458,9 @@ def _what_differs(previous: Mapping[str, Any], plan) -> str:
 # -- reading ---------------------------------------------------------------------------------------------------------
 
 def _recompute_hint(results_dir: str | Path, manifest: Mapping[str, Any] | None = None) -> str:
+    recompute = (manifest or {}).get("recompute")  # the command that wrote the store, if not 'navbench matrix'
+    if isinstance(recompute, str) and recompute:
+        return f"rerun '{recompute}' to recompute it"
     source = (manifest or {}).get("matrix_file") or "MATRIX_FILE"
     return f"rerun 'navbench matrix {source} --out {results_dir}' to recompute it (complete cells are kept)"
 
@@ -496,7 +498,6 @@ def list_cells(results_dir: str | Path) -> list[str]:
 
 def open_cell(results_dir: str | Path, cell: str):
     """The dataset of one complete cell, loaded into memory: dims (run, time, axis_*), float32, ``diverged`` bool."""
-    from navbench.results import open_dataset
 
     path = Path(results_dir) / CELLS / f"{cell}.nc"
     if not path.exists():

@@ -10,9 +10,10 @@ import sys
 import textwrap
 from pathlib import Path
 
-import pandas as pd
 import pytest
 from short_scenarios import TINY_SCENARIO
+
+from navbench.store import read_runs
 
 SCENARIO = TINY_SCENARIO
 
@@ -57,7 +58,7 @@ def test_run_uses_the_files_settle_s_and_refuses_one_past_the_mission(tmp_path):
              "2", "--out", str(out))
     assert ok.returncode == 0, ok.stderr
     assert "position RMS (t >= 2 s)" in ok.stdout and "Warning" not in ok.stderr
-    table = pd.read_csv(out / "unaided.runs.csv")
+    table = read_runs(out)
     assert table["pos_rms_m"].notna().all()
     short = tmp_path / "short"
     short.mkdir()
@@ -68,17 +69,18 @@ def test_run_uses_the_files_settle_s_and_refuses_one_past_the_mission(tmp_path):
 
 
 def test_run_never_replaces_an_earlier_output_silently(tmp_path):
-    """Item 5: a second ``navbench run`` into the same --out overwrote the first without a word."""
+    """Item 5: a second ``navbench run`` into the same --out overwrote the first without a word. (Its output is now
+    a one-cell result store: tests/test_run_store.py.)"""
     matrix = scenario_file(tmp_path, "[matrix]\nsettle_s = 2.0\n")
     out = tmp_path / "out"
     assert cli("run", str(matrix), "--strategy", "unaided", "--runs", "2", "--out", str(out)).returncode == 0
-    kept = (out / "unaided.nc").read_bytes()
+    kept = (out / "cells" / "unaided.nc").read_bytes()
     line = one_line_error(cli("run", str(matrix), "--strategy", "unaided", "--runs", "3", "--out", str(out)), 2)
-    assert "holds an earlier output of 'unaided'" in line and "--overwrite" in line
-    assert (out / "unaided.nc").read_bytes() == kept
+    assert "holds an earlier result store (cells: unaided)" in line and "--overwrite" in line
+    assert (out / "cells" / "unaided.nc").read_bytes() == kept
     again = cli("run", str(matrix), "--strategy", "unaided", "--runs", "3", "--out", str(out), "--overwrite")
     assert again.returncode == 0, again.stderr
-    assert len(pd.read_csv(out / "unaided.runs.csv")) == 3
+    assert len(read_runs(out)) == 3
 
 
 def test_an_out_that_is_a_file_is_bad_input(tmp_path):
