@@ -5,45 +5,40 @@ the known field, ``z = R̂ m_b − m_e = (R̂Rᵀ − I) m_e + R̂ n_m ≈ [δλ
 ``H_att = −[m_e×]`` and, for isotropic noise σ², ``R = R̂ σ² I R̂ᵀ = σ² I``.
 
 Residuals are formed in nanotesla: the field is ~4·10⁴ nT and the noise 6 nT, which keeps S well scaled next to
-the other sources (scaling z, H and R together changes neither the update nor the NIS).
+the other sources (scaling z, H and R together changes neither the update nor the NIS). The sample lookup and the
+invalid runs' masking are :class:`navbench.aiding.SampledAidingSource`'s.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 
 from navbench import so3
-from navbench.protocols import AidingResult, RunSetup, StepContext
+from navbench.aiding import SampledAidingSource
+from navbench.protocols import RunSetup, StepContext
 
 TESLA_TO_NT = 1e9
 
 
-class MagnetometerAiding:
+class MagnetometerAiding(SampledAidingSource):
     """Earth-field vector observation: 3 residual rows on the attitude error at every magnetometer sample."""
 
-    extra_states: tuple[tuple[str, int], ...] = ()
+    #: A sample at every filter step, so subclasses have read ``super().residual(ctx)`` without a ``None`` check:
+    #: a sample with no valid run still gives a result (all runs invalid).
+    none_when_all_invalid = False
 
     def __init__(self, setup: RunSetup, sensor: str = "magnetometer", name: str = "magnetometer"):
+        super().__init__(sensor, name, n_rows=3)
         mag = setup.sensor(sensor, needed_by="aiding magnetometer")
-        self.name = name
-        self.sensor_id = sensor
         self.field_e_nt = np.asarray(mag.field_e_t, dtype=float) * TESLA_TO_NT
         sigma_nt = float(mag.noise_sd_t) * TESLA_TO_NT
         self.R = sigma_nt**2 * np.eye(3)
         self.H_att = -so3.skew(self.field_e_nt)
 
-    def residual(self, ctx: StepContext) -> AidingResult | None:
-        data = ctx.sensors[self.sensor_id]
-        s = data.sample_at(ctx.time_s)
-        if s is None:
-            return None
-        mag_b_nt = data.values["mag_b"][:, s] * TESLA_TO_NT
+    def measurement(self, ctx: StepContext, values: Mapping[str, np.ndarray]) -> tuple:
+        """``z = R̂ m_b − m_e`` (N, 3) nT, ``H`` {"att": −[m_e×]}, ``R = σ² I`` nT²."""
+        mag_b_nt = values["mag_b"] * TESLA_TO_NT
         z = np.einsum("nij,nj->ni", ctx.nav.mat_eb, mag_b_nt) - self.field_e_nt
-        valid = data.valid[:, s] & np.all(np.isfinite(z), axis=1)
-        n = z.shape[0]
-        return AidingResult(
-            z=np.where(valid[:, None], z, 0.0),
-            H={"att": np.broadcast_to(self.H_att, (n, 3, 3))},
-            R=np.broadcast_to(self.R, (n, 3, 3)),
-            valid=valid,
-        )
+        return z, {"att": self.H_att}, self.R

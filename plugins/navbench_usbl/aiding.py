@@ -19,39 +19,35 @@ the differences are not fused; one of the open choices the calibration sweep tri
 default ``"ranges+rdoa"`` is the paper's.
 
 Optional chi-square innovation gating (off by default): a run whose NIS exceeds the ``gate_probability`` quantile is
-skipped at that fix (the filter counts rejections per source and run).
+skipped at that fix (the filter counts rejections per source and run). The sample lookup, the invalid runs' masking
+and the gate are :class:`navbench.aiding.SampledAidingSource`'s; this module holds the measurement model.
 """
 
 from __future__ import annotations
 
-import numpy as np
-from scipy.stats import chi2
+from collections.abc import Mapping
 
+import numpy as np
+
+from navbench.aiding import SampledAidingSource
 from navbench.errors import ConfigError
-from navbench.protocols import AidingResult, RunSetup, StepContext
+from navbench.protocols import RunSetup, StepContext
 from navbench_usbl import geometry
 
 #: The residual sets ``usbl_tight`` can fuse: the paper's ranges and RDOAs, or the ranges alone.
 MEASUREMENTS = ("ranges+rdoa", "ranges")
 
 
-class UsblTightAiding:
+class UsblTightAiding(SampledAidingSource):
     """Tightly-coupled USBL ranges + RDOA to one transponder (residuals of 10 rows at each 1 Hz fix)."""
 
-    extra_states: tuple[tuple[str, int], ...] = ()
-
-    def __init__(self, setup: RunSetup, sensor: str = "usbl", gate_probability: float = 0.0,
+    def __init__(self, setup: RunSetup, sensor: str = "usbl", gate_probability: float | None = None,
                  measurements: str = "ranges+rdoa", name: str = "usbl_tight"):
         if measurements not in MEASUREMENTS:
             raise ConfigError(f"aiding.usbl_tight.measurements = {measurements!r}: expected one of "
                               f"{', '.join(repr(m) for m in MEASUREMENTS)}")
-        if not 0.0 <= gate_probability < 1.0:
-            raise ConfigError(f"aiding.usbl_tight.gate_probability = {gate_probability!r}: must be in [0, 1) "
-                              "(0 disables gating)")
         usbl = geometry.require_usbl(setup.sensor(sensor, needed_by="aiding usbl_tight"), sensor, "usbl_tight",
                                      ("transponder_e", "receivers_b", "measurement_covariance", "noise_model"))
-        self.name = name
-        self.sensor_id = sensor
         self.transponder_e = usbl.transponder_e
         self.receivers_b = usbl.receivers_b
         self.R = np.asarray(usbl.measurement_covariance(), dtype=float)
@@ -63,23 +59,13 @@ class UsblTightAiding:
         # The fused rows of [ranges; rdoa]: all of them, or the ranges alone.
         self.keep = np.arange(self.rows.shape[0] if measurements == "ranges+rdoa" else len(self.receivers_b))
         self.rows, self.R = self.rows[self.keep], self.R[np.ix_(self.keep, self.keep)]
-        self.gate = chi2.ppf(gate_probability, self.R.shape[0]) if gate_probability > 0.0 else np.inf
+        super().__init__(sensor, name, n_rows=len(self.keep), gate_probability=gate_probability)
 
-    def residual(self, ctx: StepContext) -> AidingResult | None:
-        data = ctx.sensors[self.sensor_id]
-        s = data.sample_at(ctx.time_s)
-        if s is None:
-            return None
-        valid = data.valid[:, s].copy()
-        if not np.any(valid):
-            return None
+    def measurement(self, ctx: StepContext, values: Mapping[str, np.ndarray]) -> tuple:
+        """``z`` (N, m) m: the fused rows of [ranges; rdoa] measured − predicted; ``H`` {"pos", "att"}; ``R``."""
         nav = ctx.nav
         ranges = geometry.ranges(self.transponder_e, nav.pos_e, nav.mat_eb, self.receivers_b)
         h_pos, h_att = geometry.range_jacobians(self.transponder_e, nav.pos_e, nav.mat_eb, self.receivers_b)
-        measured = np.concatenate([data.values["range_m"][:, s], data.values["rdoa_m"][:, s]], axis=1)[:, self.keep]
+        measured = np.concatenate([values["range_m"], values["rdoa_m"]], axis=1)[:, self.keep]
         z = measured - ranges @ self.rows.T
-        H = {"pos": self.rows @ h_pos, "att": self.rows @ h_att}
-        valid &= np.all(np.isfinite(z), axis=1)
-        n = z.shape[0]
-        R = np.broadcast_to(self.R, (n, *self.R.shape))
-        return AidingResult(z=np.where(valid[:, None], z, 0.0), H=H, R=R, valid=valid, gate=self.gate)
+        return z, {"pos": self.rows @ h_pos, "att": self.rows @ h_att}, self.R

@@ -30,38 +30,34 @@ is propagated from the sensor's own range covariance ``C`` (``measurement_covari
 bearing noise is independent of the range noise (its own stream). The residual is a position difference, so the
 azimuth's wrap at ±π never enters it (``u_b`` is periodic in ``az``).
 
-Optional chi-square innovation gating (off by default), as in ``usbl_tight``.
+Optional chi-square innovation gating (off by default), as in ``usbl_tight``. The sample lookup, the invalid runs'
+masking (``z = 0``, ``H = 0``, ``R = I``) and the gate are :class:`navbench.aiding.SampledAidingSource`'s.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
-from scipy.stats import chi2
 
 from navbench import so3
+from navbench.aiding import SampledAidingSource
 from navbench.errors import ConfigError
-from navbench.protocols import AidingResult, RunSetup, StepContext
+from navbench.protocols import RunSetup, StepContext
 from navbench_usbl import geometry
 
 
-class UsblLooseAiding:
+class UsblLooseAiding(SampledAidingSource):
     """Loosely-coupled USBL: a position fix from range + elevation/azimuth (3 residual rows at each 1 Hz fix)."""
 
-    extra_states: tuple[tuple[str, int], ...] = ()
-
     def __init__(self, setup: RunSetup, sensor: str = "usbl", attitude_jacobian: bool = False,
-                 gate_probability: float = 0.0, name: str = "usbl_loose"):
+                 gate_probability: float | None = None, name: str = "usbl_loose"):
         if not isinstance(attitude_jacobian, bool):
             raise ConfigError(f"aiding.usbl_loose.attitude_jacobian = {attitude_jacobian!r}: must be true or false")
-        if isinstance(gate_probability, bool) or not isinstance(gate_probability, (int, float)) \
-                or not 0.0 <= gate_probability < 1.0:
-            raise ConfigError(f"aiding.usbl_loose.gate_probability = {gate_probability!r}: must be in [0, 1) "
-                              "(0 disables gating)")
+        super().__init__(sensor, name, n_rows=3, gate_probability=gate_probability)
         usbl = geometry.require_usbl(setup.sensor(sensor, needed_by="aiding usbl_loose"), sensor, "usbl_loose",
                                      ("transponder_e", "receivers_b", "array_center_b", "measurement_covariance",
                                       "bearing_covariance"))
-        self.name = name
-        self.sensor_id = sensor
         self.attitude_jacobian = attitude_jacobian
         #: Blocks ``z`` depends on that ``H`` omits on purpose (the classical LC's attitude; read by navbench.testing).
         self.neglected_blocks: tuple[str, ...] = () if attitude_jacobian else ("att",)
@@ -71,7 +67,6 @@ class UsblLooseAiding:
         m = self.receivers_b.shape[0]
         self.range_cov = np.asarray(usbl.measurement_covariance(), dtype=float)[:m, :m]  # (M, M) m²
         self.bearing_cov = np.asarray(usbl.bearing_covariance(), dtype=float)  # (2, 2) rad²
-        self.gate = chi2.ppf(gate_probability, 3) if gate_probability > 0.0 else np.inf
 
     def fix(self, ranges_m: np.ndarray, bearing_rad: np.ndarray, mat_eb: np.ndarray
             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -96,25 +91,14 @@ class UsblLooseAiding:
         cov_e = jac_e @ sigma @ np.swapaxes(jac_e, 1, 2)
         return pos_fix_e, 0.5 * (cov_e + np.swapaxes(cov_e, 1, 2)), to_transponder_e
 
-    def residual(self, ctx: StepContext) -> AidingResult | None:
-        data = ctx.sensors[self.sensor_id]
-        s = data.sample_at(ctx.time_s)
-        if s is None:
-            return None
-        valid = data.valid[:, s].copy()
-        if not np.any(valid):
-            return None
+    def measurement(self, ctx: StepContext, values: Mapping[str, np.ndarray]) -> tuple:
+        """``z = p_fix − p̂`` (N, 3) m, ``H`` {"pos": −I[, "att": [(s − p_fix)×]]}, ``R`` the fix's (N, 3, 3) m²."""
         nav = ctx.nav
-        pos_fix_e, cov_e, to_transponder_e = self.fix(data.values["range_m"][:, s], data.values["bearing_rad"][:, s],
-                                                      nav.mat_eb)
-        z = pos_fix_e - nav.pos_e
-        valid &= np.all(np.isfinite(z), axis=1) & np.all(np.isfinite(cov_e), axis=(1, 2))
-        n = z.shape[0]
-        H = {"pos": np.broadcast_to(-np.eye(3), (n, 3, 3))}
+        pos_fix_e, cov_e, to_transponder_e = self.fix(values["range_m"], values["bearing_rad"], nav.mat_eb)
+        H = {"pos": -np.eye(3)}
         if self.attitude_jacobian:
-            H["att"] = np.where(valid[:, None, None], so3.skew(np.nan_to_num(to_transponder_e)), 0.0)
-        R = np.where(valid[:, None, None], cov_e, np.eye(3))
-        return AidingResult(z=np.where(valid[:, None], z, 0.0), H=H, R=R, valid=valid, gate=self.gate)
+            H["att"] = so3.skew(to_transponder_e)
+        return pos_fix_e - nav.pos_e, H, cov_e
 
 
 __all__ = ["UsblLooseAiding"]

@@ -14,27 +14,31 @@ makes it inconsistent by design: a mismatch experiment).
 ``δb = b̂ − b``: ``z = d − p̂_d − b̂ = −δp_d − δb + v``, so ``H = {"pos": [[0, 0, −1]], "depth_bias": [[−1]]}``, and
 ``ḃ = n_b`` (a random walk of PSD ``bias_walk_psd``, m²/s; 0: a constant). The bias is observable only through what
 else fixes the depth (the USBL's line-of-sight elevation), so it converges slowly: the point is the mechanics.
+
+Both subclass :class:`navbench.aiding.SampledAidingSource`, which finds this step's depth sample, returns ``None``
+between samples or when no run has a valid one, makes runs with a NaN sample invalid and masks them: the sources
+write only their measurement model, :meth:`DepthAiding.measurement`.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
+from navbench.aiding import SampledAidingSource
 from navbench.errors import ConfigError
-from navbench.protocols import AidingResult, ErrorModel, NavState, RunSetup, StepContext, Truth
+from navbench.protocols import ErrorModel, NavState, RunSetup, StepContext, Truth
 
 #: d(z)/d(δp): the residual falls by 1 m when the down-position estimate rises by 1 m (z = d − p̂_d).
 H_POS = np.array([[0.0, 0.0, -1.0]])
 
 
-class DepthAiding:
+class DepthAiding(SampledAidingSource):
     """Pressure-depth observation of the down position (1 residual row per depth sample)."""
 
-    extra_states: tuple[tuple[str, int], ...] = ()  # stateless: only the base INS error blocks
-
     def __init__(self, setup: RunSetup, sensor: str = "depth", name: str = "depth"):
+        super().__init__(sensor, name, n_rows=1)  # reads sensor `sensor`'s sample; 1 residual row
         gauge = setup.sensor(sensor, needed_by="aiding depth")
-        self.name = name
-        self.sensor_id = sensor
         self.R = np.array([[gauge.noise_sd_m**2]])  # (1, 1) m², matched to the simulated gauge
         # Samples that fall between filter steps would never be used (residual looks samples up by filter time).
         filter_rate_hz = setup.scenario["scenario"]["filter_rate_hz"]
@@ -43,23 +47,10 @@ class DepthAiding:
             raise ConfigError(f"sensors.{sensor}.rate_hz = {gauge.rate_hz!r}: aiding depth needs a rate that divides "
                               f"scenario.filter_rate_hz ({filter_rate_hz!r}) so every sample falls on a filter step")
 
-    def residual(self, ctx: StepContext) -> AidingResult | None:
-        """``z`` (N, 1) m, ``H`` {"pos": (N, 1, 3)}, ``R`` (N, 1, 1) m²; ``None`` between depth samples."""
-        data = ctx.sensors[self.sensor_id]
-        s = data.sample_at(ctx.time_s)
-        if s is None:
-            return None
-        z = data.values["depth_m"][:, s, None] - ctx.nav.pos_e[:, 2:3]  # (N, 1)
-        valid = data.valid[:, s] & np.isfinite(z[:, 0])  # outages and NaN samples skip the run, never feed NaN
-        if not np.any(valid):
-            return None
-        n = z.shape[0]
-        return AidingResult(
-            z=np.where(valid[:, None], z, 0.0),
-            H={"pos": np.broadcast_to(H_POS, (n, 1, 3))},
-            R=np.broadcast_to(self.R, (n, 1, 1)),
-            valid=valid,
-        )
+    def measurement(self, ctx: StepContext, values: Mapping[str, np.ndarray]) -> tuple:
+        """``z`` (N, 1) m, ``H`` {"pos": (1, 3)}, ``R`` (1, 1) m² at this step's depth sample ``values``."""
+        z = values["depth_m"][:, None] - ctx.nav.pos_e[:, 2:3]  # (N, 1): d − p̂_d
+        return z, {"pos": H_POS}, self.R  # H and R without the run axis: shared by every run
 
 
 class DepthBiasAiding(DepthAiding):
@@ -88,14 +79,9 @@ class DepthBiasAiding(DepthAiding):
         return ErrorModel(F={}, G={("depth_bias", "depth_bias_walk"): np.eye(1)},
                           psd={"depth_bias_walk": np.full(1, self.bias_walk_psd)})
 
-    def residual(self, ctx: StepContext) -> AidingResult | None:
-        result = super().residual(ctx)  # z = d − p̂_d
-        if result is None:
-            return None
-        n = result.z.shape[0]
-        result.z = np.where(result.valid[:, None], result.z - self.bias_est_m, 0.0)
-        result.H = {**result.H, "depth_bias": np.broadcast_to(-np.eye(1), (n, 1, 1))}
-        return result
+    def measurement(self, ctx: StepContext, values: Mapping[str, np.ndarray]) -> tuple:
+        z, H, R = super().measurement(ctx, values)  # z = d − p̂_d
+        return z - self.bias_est_m, {**H, "depth_bias": -np.eye(1)}, R  # z = d − p̂_d − b̂, H_bias = −1
 
     def correct(self, dx: dict[str, np.ndarray], ctx: StepContext) -> None:
         self.bias_est_m = self.bias_est_m - dx["depth_bias"]  # direct feedback: estimate − estimated error

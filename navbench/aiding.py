@@ -1,0 +1,146 @@
+"""The base class of aiding sources that read one sensor's sample at a filter step: :class:`SampledAidingSource`.
+
+Every such source starts its ``residual`` the same way. It finds this step's sample of its sensor, returns ``None``
+when there is none or no run has a valid sample, forms the residual, makes the runs with an unusable sample invalid
+and masks their rows so that nothing non-finite reaches the filter, and attaches the chi-square gate of its
+``gate_probability``. :class:`SampledAidingSource` does all of that once. A subclass writes only its measurement model
+for one sample, :meth:`~SampledAidingSource.measurement`::
+
+    class DepthAiding(SampledAidingSource):
+        def __init__(self, setup, sensor="depth", name="depth"):
+            super().__init__(sensor, name, n_rows=1)
+            self.R = np.array([[setup.sensor(sensor, needed_by="aiding depth").noise_sd_m**2]])
+
+        def measurement(self, ctx, values):
+            return values["depth_m"][:, None] - ctx.nav.pos_e[:, 2:3], {"pos": H_POS}, self.R
+
+The base class satisfies :class:`navbench.protocols.AidingSource` (the protocol stays the contract the core reads).
+A source with no sensor sample (the embedded vehicle dynamics) implements the protocol directly.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+from scipy.stats import chi2
+
+from navbench.errors import ConfigError
+from navbench.protocols import AidingResult, StepContext, Truth
+
+__all__ = ["SampledAidingSource", "chi_square_gate"]
+
+
+def chi_square_gate(key: str, gate_probability: Any, n_rows: int) -> float:
+    """The NIS gate of ``gate_probability``: ``chi2.ppf(gate_probability, n_rows)``; ``inf`` (no gating) for ``None``.
+
+    ``key`` is the dotted name of the setting (``"aiding.usbl_tight.gate_probability"``); any value other than
+    ``None`` or a number strictly between 0 and 1 (a boolean, a string, 0, 1, NaN) raises a one-line
+    :class:`~navbench.errors.ConfigError` that names it.
+    """
+    if gate_probability is None:
+        return math.inf
+    if (isinstance(gate_probability, bool) or not isinstance(gate_probability, (int, float))
+            or not 0.0 < gate_probability < 1.0):
+        raise ConfigError(f"{key} = {gate_probability!r}: must be a probability strictly between 0 and 1 (a run's "
+                          "residual is rejected when its NIS exceeds that chi-square quantile); leave the key out "
+                          "for no gating")
+    return float(chi2.ppf(gate_probability, n_rows))
+
+
+def _run_axis(a: Any, n: int) -> np.ndarray:
+    """``a`` with the run axis: an ``(r, c)`` matrix shared by every run broadcast to ``(n, r, c)`` (a view)."""
+    a = np.asarray(a)
+    return np.broadcast_to(a, (n, *a.shape)) if a.ndim == 2 else a
+
+
+def _finite_runs(a: np.ndarray) -> np.ndarray:
+    """(N,) bool: the runs whose ``(N, ...)`` entries are all finite."""
+    return np.all(np.isfinite(a), axis=tuple(range(1, a.ndim)))
+
+
+class SampledAidingSource(ABC):
+    """An aiding source that reads one sensor's sample at the filter step (subclass it; write :meth:`measurement`).
+
+    ``sensor`` is the id of the sensor whose :class:`~navbench.protocols.SensorData` the step's ``ctx.sensors``
+    holds; ``name`` keys the recorded NIS (``nis_<name>``); ``n_rows`` is the number ``m`` of residual rows (the
+    chi-square gate's degrees of freedom; :meth:`residual` checks it); ``gate_probability``: ``None`` (no gating) or
+    a probability in (0, 1), parsed by :func:`chi_square_gate`; ``key``: the dotted prefix of the source's parameters
+    in error messages (default ``aiding.<name>``).
+
+    Attributes: ``name``, ``sensor_id``, ``n_rows``, ``gate`` (the NIS threshold, ``inf`` for no gating),
+    ``extra_states`` (``()``; a stateful subclass declares its blocks and the
+    :class:`~navbench.protocols.StatefulAidingSource` methods).
+    """
+
+    extra_states: tuple[tuple[str, int], ...] = ()
+    #: ``False``: at a sample with no valid run, :meth:`residual` returns a result whose runs are all invalid instead
+    #: of ``None`` (the filter does the same with both). For sources whose subclasses may read
+    #: ``super().residual(ctx)`` without a ``None`` check because they never got one (``MagnetometerAiding``).
+    none_when_all_invalid: bool = True
+
+    def __init__(self, sensor: str, name: str, *, n_rows: int, gate_probability: float | None = None,
+                 key: str | None = None) -> None:
+        if isinstance(n_rows, bool) or not isinstance(n_rows, int) or n_rows < 1:
+            raise ValueError(f"{type(self).__name__}: n_rows = {n_rows!r}, expected a positive int (residual rows)")
+        self.name = name
+        self.sensor_id = sensor
+        self.n_rows = n_rows
+        self.gate = chi_square_gate(f"{f'aiding.{name}' if key is None else key}.gate_probability", gate_probability,
+                                    n_rows)
+
+    @abstractmethod
+    def measurement(self, ctx: StepContext, values: Mapping[str, np.ndarray]) -> tuple:
+        """The measurement model at this step's sample, for every run: ``(z, H, R)`` or ``(z, H, R, cross_cov)``.
+
+        ``values``: ``{name: (N, ...)}`` this sample of each of the sensor's value arrays (``SensorData.values``
+        at the sample's index; NaN where a run has no sample). Returns ``z`` (N, m) measured − predicted,
+        ``H`` ``{block: (N, m, size) | (m, size)}``, ``R`` (N, m, m) or (m, m), and optionally ``cross_cov``
+        ``{block: (N, size, m) | (size, m)}``; an array without the run axis is shared by every run. Compute them for
+        every run: NaN rows are fine, :meth:`residual` makes those runs invalid and masks them.
+        """
+
+    def residual(self, ctx: StepContext) -> AidingResult | None:
+        """The :class:`~navbench.protocols.AidingResult` of this step's sample, or ``None``.
+
+        ``None`` when the sensor has no sample at ``ctx.time_s`` (:meth:`~navbench.protocols.SensorData.sample_at`)
+        or no run is valid (but see :attr:`none_when_all_invalid`). A run is valid when its sample is
+        (``SensorData.valid``) and its ``z``, ``H``, ``R`` and ``cross_cov`` from :meth:`measurement` are finite.
+        Invalid runs get ``z = 0`` and, when some run is invalid, ``H = 0``, ``R = I`` and ``cross_cov = 0``; valid
+        runs get exactly what :meth:`measurement` gave.
+        """
+        data = ctx.sensors[self.sensor_id]
+        s = data.sample_at(ctx.time_s)
+        if s is None:
+            return None
+        valid = data.valid[:, s]
+        if self.none_when_all_invalid and not np.any(valid):
+            return None
+        z, H, R, *rest = self.measurement(ctx, {key: values[:, s] for key, values in data.values.items()})
+        n, m = z.shape
+        if m != self.n_rows:
+            raise ValueError(f"{type(self).__name__}.measurement gave {m} residual rows; the source declared "
+                             f"n_rows = {self.n_rows}")
+        H = {block: _run_axis(h, n) for block, h in H.items()}
+        R = _run_axis(R, n)
+        cross_cov = {block: _run_axis(c, n) for block, c in (rest[0] if rest else {}).items()}
+        valid = valid & _finite_runs(z) & _finite_runs(R)
+        for a in (*H.values(), *cross_cov.values()):
+            valid &= _finite_runs(a)
+        if self.none_when_all_invalid and not np.any(valid):
+            return None
+        z = np.where(valid[:, None], z, 0.0)
+        if not np.all(valid):
+            mask = valid[:, None, None]
+            H = {block: np.where(mask, h, 0.0) for block, h in H.items()}
+            R = np.where(mask, R, np.eye(m))
+            cross_cov = {block: np.where(mask, c, 0.0) for block, c in cross_cov.items()}
+        return AidingResult(z=z, H=H, R=R, valid=valid, cross_cov=cross_cov, gate=self.gate)
+
+    def diagnostics(self, truth: Truth, index: int) -> dict[str, np.ndarray]:
+        """The source's own variables ``{name: (N, ...)}`` at truth sample ``index``, recorded with the filter's
+        output (``nis_<name>`` is recorded anyway). None by default; override to add some."""
+        return {}
