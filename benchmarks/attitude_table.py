@@ -13,8 +13,8 @@ import sys
 
 import numpy as np
 
-from navbench.metrics import pooled_rms
-from navbench.store import read_runs
+from navbench.study.metrics import pooled_rms
+from navbench.study.store import read_runs
 
 
 def attitude_table(results_dir: str):
@@ -35,8 +35,8 @@ def window_table(results_dir: str, t0: float, t1: float):
     """The same over ``t0 <= t <= t1`` (s), from each cell's ``euler_err`` (pooled over runs and samples)."""
     import pandas as pd
 
-    from navbench.metrics import time_mask
-    from navbench.store import list_cells, open_cell
+    from navbench.study.metrics import time_mask
+    from navbench.study.store import list_cells, open_cell
 
     rows = []
     for cell in list_cells(results_dir):

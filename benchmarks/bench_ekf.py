@@ -33,9 +33,9 @@ from contextlib import redirect_stdout  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
-from navbench.ekf import ErrorStateEKF, discretize_taylor, model_to_dense, predict_dense  # noqa: E402
+from navbench.estimation.ekf import ErrorStateEKF, discretize_taylor, model_to_dense, predict_dense  # noqa: E402
+from navbench.estimation.so3 import skew  # noqa: E402
 from navbench.protocols import AidingResult, ErrorLayout, ErrorModel  # noqa: E402
-from navbench.so3 import skew  # noqa: E402
 
 LAYOUT = ErrorLayout().extended((("omega", 3),))
 DT = 0.02  # s, the paper's filter rate (50 Hz)
@@ -176,9 +176,9 @@ def compare_versions(trees: list[str], n_runs: int, blocks: int, instances: int 
     runs up to ~15 % faster or slower in one filter than in another (where its arrays happen to lie in memory)."""
     import hashlib
 
-    import navbench.ekf
+    import navbench.estimation.ekf
 
-    versions = [("this tree", navbench.ekf)]
+    versions = [("this tree", navbench.estimation.ekf)]
     versions += [(tree, _load_version(tree, hashlib.md5(os.path.abspath(tree).encode()).hexdigest()[:10]))
                  for tree in trees]  # fmt: skip
     model, result, P0 = make_problem(n_runs)

@@ -69,10 +69,10 @@ def scaled_matrix(duration_s: float) -> str:
 
 def profile_one_unit(matrix_path: Path, strategy: str, runs: int) -> str:
     """cProfile of one work unit (``runs`` runs of ``strategy``) in this process, top functions by own time."""
-    from navbench.executors import compute_unit
-    from navbench.matrix import load_matrix
-    from navbench.pipeline import get_truth
     from navbench.plugins import load_registry
+    from navbench.simulation.pipeline import get_truth
+    from navbench.study.executors import compute_unit
+    from navbench.study.matrix import load_matrix
 
     registry = load_registry()
     plan = load_matrix(matrix_path, registry)
@@ -129,7 +129,7 @@ def main(argv=None) -> int:
     print(f"wall time: {wall:.1f} s")
     print(f"peak RSS: driver {self_mb:.0f} MB, largest worker {child_mb:.0f} MB "
           f"(whole command <= {self_mb + workers * child_mb:.0f} MB)")
-    from navbench.store import read_manifest
+    from navbench.study.store import read_manifest
 
     manifest = read_manifest(out)
     cells, chunk = manifest["cells"], manifest["chunk_runs"]

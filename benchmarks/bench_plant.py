@@ -32,9 +32,9 @@ from pathlib import Path
 
 import numpy as np
 
+from navbench.estimation.so3 import exp_so3
 from navbench.rng import RunStreams
-from navbench.so3 import exp_so3
-from navbench_infante.model import InfantePlant
+from navbench_infante import InfantePlant
 from navbench_infante.perturb import perturbed_parameters
 from navbench_vehicle_dynamics.aiding import plant_jacobians
 

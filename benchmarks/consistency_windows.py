@@ -4,8 +4,8 @@
 
 The report's consistency table gives the scenario's own windows (after settling, before the current, current on);
 this script gives any others (issue #12 asks for 30–50 s and 50–200 s). ANEES/dof is the time-and-run mean of NEES
-over its state count with the Student-t 95 % interval of the per-run time means (navbench.metrics.average_nees); the
-coverage is the share of (run, time) samples inside the single-sample χ² band (navbench.metrics.sample_coverage).
+over its state count with the Student-t 95 % interval of the per-run time means (metrics.average_nees); the
+coverage is the share of (run, time) samples inside the single-sample χ² band (navbench.study.metrics.sample_coverage).
 ``--pair A:B`` gives, run by run on the same draws, the mean of A − B of the per-run time-mean NEES/dof in each
 window and of the per-run attitude RMS after settling (runs.parquet: √(roll² + pitch² + yaw²) of the per-axis RMS),
 with their t-intervals. Diverged runs are left out (of both cells, for a pair).
@@ -19,8 +19,8 @@ import sys
 import numpy as np
 from scipy.stats import t as student_t
 
-from navbench import metrics
-from navbench.store import list_cells, open_cell, read_manifest, read_runs
+from navbench.study import metrics
+from navbench.study.store import list_cells, open_cell, read_manifest, read_runs
 
 DEFAULT_WINDOWS = ((30.0, 50.0), (50.0, 200.0), (30.0, 200.0))
 

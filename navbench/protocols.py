@@ -16,9 +16,13 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
-from typing import Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
+
+if TYPE_CHECKING:  # pragma: no cover (annotations only: protocols imports nothing of navbench at run time)
+    from navbench.registry import Registry
+    from navbench.rng import RunStreams
 
 BlockDict = dict[tuple[str, str], np.ndarray]
 
@@ -95,7 +99,8 @@ class Truth:
     Samples are on the high-speed grid ``time_s`` (T,) = 0, dt, 2dt, ... (dt = 1/imu rate).
     pos_e, vel_e (T, 3) · vel_b (T, 3) body velocity over ground · mat_eb (T, 3, 3) · omega_b (T, 3) rad/s ·
     acc_b (T, 3) = d(vel_b)/dt · specific_force_b (T, 3) m/s² (what an ideal accelerometer reads) ·
-    fctrl (T, 5) actuator state [δbc, δsc, δd, δr, n] (rad, rad, rad, rad, rad/s) · current_e (T, 3) m/s.
+    fctrl (T, n_ctrl) the plant's control inputs (its plugin documents them and their units; ``(T, 0)`` for a plant
+    without any) · current_e (T, 3) m/s.
     dtheta_b, dvel_b (T - 1, 3): exact IMU increments ∫ω dt and ∫f dt over each interval [t_k, t_k+1].
     ``attrs`` holds provenance (plant id, parameters hash, integrator rate).
     """
@@ -120,13 +125,16 @@ class SensorData:
     """One sensor stream for ``N`` runs.
 
     time_s (T_s,) sample times · values: named arrays ``(N, T_s, ...)`` · valid (N, T_s) bool (False in outages or
-    for dropped samples) · truth: optional named arrays of the error sources (biases) for consistency checks.
+    for dropped samples) · truth: optional named arrays of the error sources (biases) for consistency checks ·
+    outages_s: the sensor's declared outage windows ``((t0, t1), ...)`` (s), which travel into the results (the
+    drift metrics are taken over them).
     """
 
     time_s: np.ndarray
     values: dict[str, np.ndarray]
     valid: np.ndarray
     truth: dict[str, np.ndarray] = field(default_factory=dict)
+    outages_s: tuple[tuple[float, float], ...] = ()
 
     def sample_at(self, time_s: float, tol_s: float = 1e-6) -> int | None:
         """Index of the sample taken at ``time_s`` (within ``tol_s``), or ``None`` when there is none."""
@@ -197,7 +205,24 @@ class Plant(Protocol):
 
     ``vel_b`` is the water-relative body velocity (eq. 21); every argument has a leading run axis ``N`` that matches
     the plant's parameter batch (or broadcasts against it).
+
+    The registered factory (usually the class) is called three ways: ``factory()`` (the nominal plant),
+    ``factory(perturbation=level, streams=streams)`` (one perturbed parameter set per run of ``streams``, what an
+    embedded-model aiding source builds; a level the plant does not know raises ``ValueError``), and, on the
+    factory itself, :meth:`mission_type` and :meth:`fly`, which generate the scenario's truth.
     """
+
+    @staticmethod
+    def mission_type() -> Any:
+        """The mission factory: called with the scenario's ``[truth.mission]`` keys (and ``duration_s``), it checks
+        them and returns the mission :meth:`fly` takes."""
+        ...
+
+    @staticmethod
+    def fly(mission: Any, current: Any, imu_rate_hz: float, integrator_rate_hz: float) -> Truth:
+        """The truth of ``mission`` in the water ``current`` (:class:`navbench.simulation.truth.Current`), sampled at
+        ``imu_rate_hz`` and integrated at ``integrator_rate_hz``."""
+        ...
 
     def accelerations(
         self, vel_b: np.ndarray, omega_b: np.ndarray, mat_eb: np.ndarray, fctrl: np.ndarray
@@ -212,16 +237,48 @@ class Sensor(Protocol):
 
     name: str
 
-    def measure(self, truth: Truth, streams: RunStreams) -> SensorData:  # noqa: F821 (navbench.rng.RunStreams)
+    def measure(self, truth: Truth, streams: RunStreams) -> SensorData:
         """Measurements for every run in ``streams`` (N runs), arrays ``(N, T_s, ...)``."""
         ...
 
 
 @runtime_checkable
-class Propagator(Protocol):
-    """A strapdown INS: advances the nav state over one moderate-speed interval and gives its error model.
+class InertialNoise(Protocol):
+    """The noise model an inertial sensor hands the filter (paper eqs. 1–2, Table II), SI units."""
 
-    Optional, read by the navigation loop with ``getattr`` (the strapdown plugin has them): ``bias_prior_sd``
+    acc_bias_sd: float  #: m/s², 1σ of the accelerometer turn-on bias (the filter's P₀ unless the propagator says)
+    gyro_bias_sd: float  #: rad/s, 1σ of the gyro turn-on bias
+    acc_bias_walk_psd: float  #: (m/s²)²/s, PSD of the accelerometer bias random walk
+    gyro_bias_walk_psd: float  #: (rad/s)²/s, PSD of the gyro bias random walk
+
+    def acc_noise_psd(self, dt: float) -> float:
+        """(m/s²)²·s, white accelerometer noise PSD for increments over ``dt``."""
+        ...
+
+    def gyro_noise_psd(self, dt: float) -> float:
+        """(rad/s)²·s, white gyro noise PSD for increments over ``dt``."""
+        ...
+
+
+@runtime_checkable
+class InertialSensor(Sensor, Protocol):
+    """The sensor the INS integrates: its data has ``values`` ``dtheta_b``, ``dvel_b`` (N, T − 1, 3) (increments over
+    each truth interval) and ``truth`` ``bias_acc_b``, ``bias_gyro_b`` (N, T − 1, 3); ``noise`` is the model the
+    filter is matched to unless the strategy overrides it. A scenario has exactly one inertial sensor."""
+
+    @property
+    def noise(self) -> InertialNoise:
+        ...
+
+
+@runtime_checkable
+class Propagator(Protocol):
+    """A strapdown INS: advances the nav state over one moderate-speed interval, and owns the error definition (the
+    linear model, how an error estimate corrects the state, and the true error of an estimate), pyins-style.
+
+    The factory is called with ``imu_rate_hz``, ``update_rate_hz`` and the inertial sensor's noise PSDs
+    (``acc_noise_psd``, ``gyro_noise_psd``, ``acc_bias_walk_psd``, ``gyro_bias_walk_psd``) unless the strategy sets
+    them. Optional, read by the navigation loop with ``getattr`` (the strapdown plugin has them): ``bias_prior_sd``
     ``{"bias_acc" | "bias_gyro": 1σ}`` (the filter's own bias P₀), and two diagnostics outside the paper's filter,
     ``second_order`` (terms whose expected value :meth:`second_order_drift(nav, imu, P_base)
     <navbench_strapdown.StrapdownINS.second_order_drift>` adds to the predicted error mean) and ``linearize_at``
@@ -230,6 +287,8 @@ class Propagator(Protocol):
 
     dt_high: float  #: s, high-speed (IMU increment) interval
     steps_per_update: int  #: high-speed intervals per moderate-speed step (filter step)
+    psd: dict[str, np.ndarray]  #: the white-noise PSDs of :meth:`error_model`'s noise inputs, by noise name
+    gravity_e: np.ndarray  #: (3,) m/s², the gravity the INS integrates, e frame
 
     def propagate(self, nav: NavState, dtheta_b: np.ndarray, dvel_b: np.ndarray) -> tuple[NavState, ImuStep]:
         """Advance ``nav`` by ``K = steps_per_update`` raw IMU increments ``(N, K, 3)``; biases are removed inside."""
@@ -237,6 +296,15 @@ class Propagator(Protocol):
 
     def error_model(self, nav: NavState, imu: ImuStep) -> ErrorModel:
         """Eq. (3) about the current estimate, over the base blocks of :data:`BASE_ERROR_BLOCKS`."""
+        ...
+
+    def correct(self, nav: NavState, dx: Mapping[str, np.ndarray]) -> None:
+        """Direct feedback: remove the error estimate ``{base block: (N, 3)}`` from ``nav`` (in place)."""
+        ...
+
+    def true_error(self, nav: NavState, truth: Truth, index: int, inertial: SensorData) -> dict[str, np.ndarray]:
+        """``{base block: (N, 3)}``, the error of ``nav`` against truth sample ``index`` (the inertial sensor's
+        ``truth`` gives the biases), in the definition :meth:`error_model` linearises."""
         ...
 
 
@@ -253,6 +321,54 @@ class AidingSource(Protocol):
         ...
 
 
+@runtime_checkable
+class ReportSection(Protocol):
+    """A published study that ``navbench report`` compares a store with (kind ``report_section``; the factory is
+    called without arguments). The core report knows no study: it asks the one whose :meth:`applies` holds.
+
+    ``claims``: metric → claim (``values`` {level | None (the baseline): number}, ``says``, ``where``; see
+    :class:`navbench.report.PaperClaim`) · ``levels``: the model-error levels the study reports · ``level_param``:
+    the strategy-sweep parameter whose value is a level (``""``: none) · ``level_sigmas``: level → relative 1σ ·
+    ``note``: a sentence the report adds after its count of agreeing numbers.
+    """
+
+    id: str
+    title: str
+    claims: Mapping[str, Any]
+    levels: tuple[int, ...]
+    level_param: str
+    level_sigmas: Mapping[int, float]
+    note: str
+
+    def applies(self, config: Mapping[str, Any]) -> bool:
+        """Whether this study's numbers can apply to a store (its manifest ``config``: scenario, strategies)."""
+        ...
+
+    def strategy_level(self, strategy_config: Mapping[str, Any]) -> int | float | None:
+        """The level a strategy is configured at (as configured: an int level or a relative σ), or None."""
+        ...
+
+    def paper_level(self, level: int | float | None) -> int | None:
+        """The study's level a configured level corresponds to, None when the study has no number for it."""
+        ...
+
+    def level_sigma(self, level: int | float) -> float:
+        """The relative 1σ of a configured level (where a level sweep's figures place it)."""
+        ...
+
+    def level_axis_title(self) -> str:
+        """The horizontal-axis title of a level sweep's figures."""
+        ...
+
+    def is_reference_filter(self, strategy_config: Mapping[str, Any]) -> bool:
+        """Whether a strategy is one of the study's own filters (only those are given its numbers)."""
+        ...
+
+    def explanations(self, report: Any) -> list[str]:
+        """Sentences on why navbench's numbers differ from the study's, from the report's own tables."""
+        ...
+
+
 @dataclass
 class RunSetup:
     """What a component factory receives when a cell's batch of runs is composed (never inside the time loop).
@@ -264,10 +380,10 @@ class RunSetup:
     """
 
     n_runs: int
-    streams: Any
+    streams: RunStreams
     scenario: Mapping[str, Any]
-    registry: Any
-    propagator: Any = None
+    registry: Registry
+    propagator: Propagator | None = None
     sensor_models: dict[str, Any] = field(default_factory=dict)
 
     def sensor(self, sensor_id: str, needed_by: str) -> Any:

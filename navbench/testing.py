@@ -7,9 +7,9 @@ Run every check on your source's factory (the callable you register with ``regis
 
 The kit builds a small context once per (scenario, n_runs, seed, duration): the paper scenario
 (``benchmarks/morgado2014.toml``) cut to ``duration_s`` (default 10 s; outages and the current beyond it dropped),
-its truth (:func:`navbench.pipeline.get_truth`), every sensor measured for the batch, and a nav state per run equal to
+its truth (``pipeline.get_truth``), every sensor measured for the batch, and a nav state per run equal to
 the truth plus a small fixed random error (:data:`STATE_ERROR_SD`). Sources are built as
-``factory(setup=RunSetup(...), **params)`` and stepped the way :mod:`navbench.navigation` steps them: for each filter
+``factory(setup=RunSetup(...), **params)`` and stepped the way the navigation loop steps them: for each filter
 step ``propagate(ctx)`` (stateful sources), ``residual(ctx)``, then ``correct`` with a zero estimate. A stateful
 source starts one step before a check time, with its extra estimates set to truth + a small error through its own
 ``correct``. Checks (each also a function; :func:`all_checks` lists them):
@@ -43,8 +43,8 @@ from typing import Any
 
 import numpy as np
 
-from navbench import so3
 from navbench.config import content_hash, load_toml
+from navbench.estimation import so3
 from navbench.protocols import (
     BASE_ERROR_BLOCKS,
     AidingResult,
@@ -60,8 +60,20 @@ from navbench.protocols import (
 )
 from navbench.rng import RunStreams
 
-#: The paper's scenario file (the kit's default scenario), in the source tree.
-DEFAULT_SCENARIO_FILE = Path(__file__).resolve().parents[1] / "benchmarks" / "morgado2014.toml"
+
+def _paper_scenario_file() -> Path:
+    """The paper's scenario file, package data of the ``navbench_morgado2014`` plugin (found without importing it),
+    so the kit's default works from an installed wheel as from the source tree."""
+    import importlib.util
+
+    spec = importlib.util.find_spec("navbench_morgado2014")
+    if spec is None or spec.origin is None:  # the plugin is not installed: make_context says "no such file"
+        return Path("navbench_morgado2014 (not installed)") / "scenarios" / "morgado2014.toml"
+    return Path(spec.origin).parent / "scenarios" / "morgado2014.toml"
+
+
+#: The paper's scenario file (the kit's default scenario): the named scenario ``morgado2014``'s file.
+DEFAULT_SCENARIO_FILE = _paper_scenario_file()
 
 #: 1σ of the kit's nav-state error from truth, per base block (SI; att in rad). Small, so that Jacobians linearised
 #: at the truth rather than at the estimate (e.g. the magnetometer's −[m_e×], eq. 9) agree with the estimate's
@@ -96,6 +108,10 @@ __all__ = [
     "check_aiding_source",
     "check_batch_independence",
     "check_extra_states",
+    "check_plant",
+    "check_plant_batch_independence",
+    "check_sensor",
+    "check_sensor_batch_independence",
     "check_invalid_measurements",
     "check_jacobian",
     "check_result_shapes",
@@ -118,7 +134,7 @@ class KitContext:
     errors {base block: (N, 3)} nav estimate − truth (att: δλ, e frame) · sensors {id: SensorData} for the batch.
     """
 
-    scenario: Any  # navbench.scenario.Scenario
+    scenario: Any  # navbench.simulation.scenario.Scenario
     registry: Any
     truth: Truth
     streams: RunStreams
@@ -232,10 +248,10 @@ def _short_scenario(raw: Mapping[str, Any], duration_s: float) -> dict[str, Any]
 def make_context(scenario: Any = None, n_runs: int = 4, seed: int = 0, duration_s: float = 10.0,
                  registry=None, propagator: str = "strapdown") -> KitContext:
     """The kit's context (cached per arguments): ``scenario`` is a path, a raw TOML mapping, a resolved
-    :class:`~navbench.scenario.Scenario` or ``None`` (the paper's scenario)."""
-    from navbench.pipeline import get_truth
+    :class:`~navbench.simulation.scenario.Scenario` or ``None`` (the paper's scenario)."""
     from navbench.plugins import load_registry
-    from navbench.scenario import Scenario, resolve_scenario
+    from navbench.simulation.pipeline import get_truth
+    from navbench.simulation.scenario import Scenario, resolve_scenario
 
     registry = load_registry() if registry is None else registry
     if scenario is None:
@@ -809,3 +825,137 @@ def check_aiding_source(factory: Callable[..., Any], scenario: Any = None, n_run
             failures.append(str(exc))
     if failures:
         raise AssertionError(f"{len(failures)} conformance check(s) failed:\n" + "\n".join(failures))
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Sensors and plants
+# ----------------------------------------------------------------------------------------------------------------
+
+
+def _data_diff(batch: SensorData, alone: SensorData, run: int) -> list[str]:
+    """Differences between run ``run`` of a batch's sensor data and run 0 of the same run measured alone."""
+    out = []
+    if not np.array_equal(batch.time_s, alone.time_s):
+        out.append("time_s differs")
+    if not np.array_equal(np.asarray(batch.valid)[run], np.asarray(alone.valid)[0]):
+        out.append("valid differs")
+    for what, x, y in (("values", batch.values, alone.values), ("truth", batch.truth, alone.truth)):
+        if set(x) != set(y):
+            out.append(f"{what} keys {sorted(x)} in the batch vs {sorted(y)}")
+            continue
+        out += [p for key in x if (p := _compare(np.asarray(x[key])[run], np.asarray(y[key])[0],
+                                                 f"{what}[{key!r}]"))]
+    if tuple(map(tuple, batch.outages_s)) != tuple(map(tuple, alone.outages_s)):
+        out.append("outages_s differ")
+    return out
+
+
+def check_sensor_batch_independence(factory: Callable[..., Any], kit: KitContext | None = None, params=None, *,
+                                    runs: Iterable[int] | None = None, scenario=None, n_runs: int = 4,
+                                    seed: int = 0) -> None:
+    """A sensor's data for run i measured alone (a batch of one from run i's streams) equals run i's in the batch
+    (values, valid, truth, outages), and its arrays have the run axis first: ``(N, T_s, ...)``."""
+    kit = _kit(kit, scenario, n_runs, seed)
+    sensor = factory(**dict(params or {}))
+    batch = sensor.measure(kit.truth, kit.streams)
+    name = getattr(sensor, "name", type(sensor).__name__)
+    n, n_samples = kit.n_runs, len(batch.time_s)
+    shapes = {f"values[{k!r}]": np.shape(v) for k, v in batch.values.items()}
+    shapes.update({f"truth[{k!r}]": np.shape(v) for k, v in batch.truth.items()})
+    shapes["valid"] = np.shape(batch.valid)
+    bad = [f"{what} {shape}" for what, shape in shapes.items() if tuple(shape[:2]) != (n, n_samples)
+           and not (what.startswith("truth") and shape[:1] == (n,))]
+    if bad:
+        raise AssertionError(f"check_sensor_batch_independence failed for sensor {name!r}: arrays must be "
+                             f"(N = {n}, T_s = {n_samples}, ...): " + ", ".join(bad))
+    for run in range(n) if runs is None else runs:
+        alone = sensor.measure(kit.truth, RunStreams(kit.streams.master_seed, (kit.streams.runs[run],),
+                                                     kit.streams.scenario_key))
+        problems = _data_diff(batch, alone, run)
+        if problems:
+            raise AssertionError(f"check_sensor_batch_independence failed for sensor {name!r}: run {run} alone vs "
+                                 f"in the batch of {n}: " + "; ".join(problems))
+
+
+def check_sensor(factory: Callable[..., Any], scenario: Any = None, n_runs: int = 4, seed: int = 0,
+                 params: Mapping[str, Any] | None = None, *, duration_s: float = 10.0, registry=None) -> None:
+    """The kit's sensor checks: the protocol's members (:class:`~navbench.protocols.Sensor`) and run-batch
+    independence, on the kit's truth (default: the paper's scenario)."""
+    from navbench.protocols import Sensor
+    from navbench.registry import missing_members
+
+    kit = make_context(scenario, n_runs, seed, duration_s, registry)
+    missing = missing_members(factory(**dict(params or {})), Sensor, built=True)
+    if missing:
+        raise AssertionError(f"check_sensor failed: the built sensor lacks {', '.join(missing)} "
+                             "(navbench.protocols.Sensor)")
+    check_sensor_batch_independence(factory, kit, params)
+
+
+def _plant_states(kit: KitContext, index: int):
+    """The truth's (vel_b − current, ω, R, f_ctrl) at sample ``index``, per run with a small random offset."""
+    draws = kit.streams.normal("conformance.plant", (6,))
+    current_b = kit.truth.mat_eb[index].T @ kit.truth.current_e[index]
+    vel_b = kit.truth.vel_b[index] - current_b + 0.01 * draws[:, :3]
+    omega_b = kit.truth.omega_b[index] + 1e-3 * draws[:, 3:]
+    n = kit.n_runs
+    mat_eb = np.broadcast_to(kit.truth.mat_eb[index], (n, 3, 3)).copy()
+    fctrl = np.broadcast_to(kit.truth.fctrl[index], (n,) + kit.truth.fctrl.shape[1:]).copy()
+    return vel_b, omega_b, mat_eb, fctrl
+
+
+def check_plant_batch_independence(factory: Callable[..., Any], kit: KitContext | None = None, *,
+                                   perturbation: Any = 1, times_s=(1.0, 3.0), runs: Iterable[int] | None = None,
+                                   scenario=None, n_runs: int = 4, seed: int = 0) -> None:
+    """A perturbed plant (``factory(perturbation=…, streams=…)``, one parameter set per run) gives run i the same
+    accelerations alone (built from run i's streams) as in the batch, shaped ``(N, 3)``; the nominal plant
+    (``factory()``) broadcasts over any batch of states."""
+    kit = _kit(kit, scenario, n_runs, seed)
+    batch_plant = factory(perturbation=perturbation, streams=kit.streams)
+    nominal = factory()
+    name = _qualname(factory)
+    for t in times_s:
+        index = int(round(t * kit.steps_per_update / kit.dt))
+        if index >= len(kit.truth.time_s):
+            raise ValueError(f"times_s: {t:g} s is beyond the kit's truth ({kit.truth.time_s[-1]:g} s)")
+        vel_b, omega_b, mat_eb, fctrl = _plant_states(kit, index)
+        f_v, f_w = batch_plant.accelerations(vel_b, omega_b, mat_eb, fctrl)
+        for what, arr in (("f_v", f_v), ("f_omega", f_w)):
+            if np.shape(arr) != (kit.n_runs, 3) or not np.all(np.isfinite(arr)):
+                raise AssertionError(f"check_plant_batch_independence failed for plant {name}: {what} has shape "
+                                     f"{np.shape(arr)} (finite: {bool(np.all(np.isfinite(arr)))}), expected finite "
+                                     f"(N = {kit.n_runs}, 3) at t = {t:g} s")
+        n_v, n_w = nominal.accelerations(vel_b, omega_b, mat_eb, fctrl)
+        if np.shape(n_v) != (kit.n_runs, 3) or np.shape(n_w) != (kit.n_runs, 3):
+            raise AssertionError(f"check_plant_batch_independence failed for plant {name}: the nominal plant gives "
+                                 f"shapes {np.shape(n_v)}, {np.shape(n_w)} for {kit.n_runs} states, expected (N, 3)")
+        for run in range(kit.n_runs) if runs is None else runs:
+            streams = RunStreams(kit.streams.master_seed, (kit.streams.runs[run],), kit.streams.scenario_key)
+            alone = factory(perturbation=perturbation, streams=streams)
+            a_v, a_w = alone.accelerations(vel_b[run:run + 1], omega_b[run:run + 1], mat_eb[run:run + 1],
+                                           fctrl[run:run + 1])
+            problems = [p for p in (_compare(f_v[run], np.asarray(a_v)[0], "f_v"),
+                                    _compare(f_w[run], np.asarray(a_w)[0], "f_omega")) if p]
+            if problems:
+                raise AssertionError(f"check_plant_batch_independence failed for plant {name}: run {run} alone vs "
+                                     f"in the batch of {kit.n_runs} at t = {t:g} s: " + "; ".join(problems))
+
+
+def check_plant(factory: Callable[..., Any], scenario: Any = None, n_runs: int = 4, seed: int = 0, *,
+                perturbation: Any = 1, duration_s: float = 10.0, registry=None) -> None:
+    """The kit's plant checks: the protocol's members (:class:`~navbench.protocols.Plant`, on the factory and on a
+    built plant) and run-batch independence of a perturbed plant, on the kit's truth (default: the paper's
+    scenario; pass a scenario that flies this plant)."""
+    from navbench.protocols import Plant
+    from navbench.registry import missing_members
+
+    kit = make_context(scenario, n_runs, seed, duration_s, registry)
+    missing = sorted(set(missing_members(factory, Plant, built=False)) | set(missing_members(factory(), Plant,
+                                                                                             built=True)))
+    if missing:
+        raise AssertionError(f"check_plant failed: the plant lacks {', '.join(missing)} (navbench.protocols.Plant)")
+    check_plant_batch_independence(factory, kit, perturbation=perturbation)
+
+
+def _qualname(obj: Any) -> str:
+    return f"{getattr(obj, '__module__', '?')}.{getattr(obj, '__qualname__', type(obj).__name__)}"

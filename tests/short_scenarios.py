@@ -7,7 +7,7 @@ from pathlib import Path
 
 from navbench.config import load_toml
 from navbench.plugins import load_registry
-from navbench.scenario import resolve_scenario
+from navbench.simulation.scenario import resolve_scenario
 
 PAPER_TOML = Path(__file__).resolve().parent.parent / "benchmarks" / "morgado2014.toml"
 

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 from short_scenarios import TINY_SCENARIO
 
-from navbench.store import read_runs
+from navbench.study.store import read_runs
 
 SCENARIO = TINY_SCENARIO
 

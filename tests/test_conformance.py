@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from navbench import hookimpl, so3, testing
+from navbench import hookimpl, testing
 from navbench.errors import MissingSensorError
+from navbench.estimation import so3
 from navbench.plugins import load_registry
 from navbench.protocols import AidingResult, ErrorModel
 from navbench_magnetometer.aiding import MagnetometerAiding

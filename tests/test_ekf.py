@@ -9,8 +9,8 @@ from filterpy.common import van_loan_discretization
 from filterpy.kalman import KalmanFilter
 from scipy.spatial.transform import Rotation
 
-import navbench.ekf as ekf_module
-from navbench.ekf import (
+import navbench.estimation.ekf as ekf_module
+from navbench.estimation.ekf import (
     ErrorStateEKF,
     blocks_to_dense,
     cross_cov_to_dense,
@@ -22,8 +22,8 @@ from navbench.ekf import (
     update_correlated_dense,
     van_loan,
 )
+from navbench.estimation.so3 import skew
 from navbench.protocols import AidingResult, ErrorLayout, ErrorModel
-from navbench.so3 import skew
 
 LAYOUT18 = ErrorLayout().extended((("omega", 3),))
 DT = 0.02  # s, the paper's filter interval (50 Hz)
@@ -522,7 +522,7 @@ def test_chi_square_gate_rejects_only_the_outlier():
     """A gate at the 99.9 % chi-square quantile rejects a 50σ residual and leaves the other runs' update unchanged."""
     from scipy.stats import chi2
 
-    from navbench.ekf import ErrorStateEKF
+    from navbench.estimation.ekf import ErrorStateEKF
     from navbench.protocols import AidingResult, ErrorLayout
 
     layout = ErrorLayout((("pos", 3),))
@@ -550,7 +550,7 @@ def test_chi_square_gate_rejects_only_the_outlier():
 def test_the_gate_holds_for_every_run_count(n_runs):
     """The probe of issue #14: gate 10, z = 100 in every run. Every run is gated, at 100 runs (one numpy chunk) and
     at 300 (three chunks of the numpy backend, whose chunk results once lost the gate)."""
-    from navbench.ekf import ErrorStateEKF
+    from navbench.estimation.ekf import ErrorStateEKF
     from navbench.protocols import AidingResult, ErrorLayout
 
     layout = ErrorLayout((("pos", 3),))

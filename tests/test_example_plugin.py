@@ -27,7 +27,7 @@ import numpy as np
 import pytest
 
 import navbench
-from navbench.results import open_cell
+from navbench.study.results import open_cell
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "navbench-depth"

@@ -7,9 +7,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from navbench.estimation.so3 import exp_so3
 from navbench.rng import RunStreams
-from navbench.so3 import exp_so3
-from navbench_infante.model import InfantePlant, nominal_parameters
+from navbench_infante import InfantePlant
+from navbench_infante.model import nominal_parameters
 from navbench_infante.perturb import perturbed_parameters
 from navbench_vehicle_dynamics.aiding import plant_jacobians
 

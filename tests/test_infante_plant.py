@@ -7,13 +7,12 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.stats import chi2
 
+from navbench.estimation.so3 import exp_so3, mat_from_euler, skew
 from navbench.registry import Registry
 from navbench.rng import RunStreams
-from navbench.so3 import exp_so3, mat_from_euler, skew
 from navbench.units import DEG
-from navbench_infante import navbench_register
+from navbench_infante import InfantePlant, navbench_register
 from navbench_infante.model import (
-    InfantePlant,
     ellipsoid_added_mass,
     nominal_parameters,
     roll_plane_derivative,
@@ -30,7 +29,7 @@ def _one(x) -> np.ndarray:
 
 
 def _simulate(plant: InfantePlant, vel0, omega0, mat0, fctrl, t_end: float, t_eval=None):
-    """Integrate (v, ω, R) with scipy's RK45 (an integrator independent of navbench.truth), no current."""
+    """Integrate (v, ω, R) with scipy's RK45 (an integrator independent of navbench.simulation.truth), no current."""
 
     def rhs(_, y):
         v, w, mat = y[0:3], y[3:6], y[6:].reshape(3, 3)

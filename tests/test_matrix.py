@@ -22,10 +22,10 @@ import pytest
 from short_scenarios import TINY_SCENARIO
 
 from navbench.errors import ConfigError, NavbenchError
-from navbench.executors import DaskExecutor, ProcessExecutor, Progress, SerialExecutor, run_matrix
-from navbench.matrix import resolve_matrix
 from navbench.plugins import load_registry
-from navbench.store import ResultStore, read_manifest
+from navbench.study.executors import DaskExecutor, ProcessExecutor, Progress, SerialExecutor, run_matrix
+from navbench.study.matrix import resolve_matrix
+from navbench.study.store import ResultStore, read_manifest
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -179,8 +179,8 @@ def test_cli_bad_matrix_writes_nothing(tmp_path):
 # -- identical results across executors and chunkings ----------------------------------------------------------------
 
 def test_executors_and_chunkings_are_bitwise_identical(tmp_path, registry):
-    from navbench.pipeline import run_strategy
-    from navbench.results import open_cell
+    from navbench.simulation.pipeline import run_strategy
+    from navbench.study.results import open_cell
 
     text = matrix_text(("unaided", "vd-l0"), runs=8)
     whole = plan_of(text, registry)  # chunk_runs 25 >= runs: one unit per cell
@@ -380,7 +380,7 @@ def test_store_refuses_foreign_directory_and_second_writer(tmp_path, registry):
     with pytest.raises(ConfigError, match="another navbench matrix is writing"):
         ResultStore.open(tmp_path / "s", plan, registry)
     store.close("interrupted")
-    from navbench.results import open_cell
+    from navbench.study.results import open_cell
 
     with pytest.raises(ConfigError, match="no complete cell 'unaided'"):
         open_cell(tmp_path / "s", "unaided")
@@ -414,7 +414,7 @@ def _flip_a_bit(path: Path, offset_from_end: int = 100) -> None:
 def test_checksums_catch_a_flipped_bit_and_resume_recomputes_it(tmp_path, registry):
     """Issue #13 item 3: one flipped bit in runs.parquet went unnoticed (the report exited 0 with a blank baseline);
     the manifest's sha256 of every file now catches it, in a reader and in a resumed matrix alike."""
-    from navbench.store import open_cell, read_runs
+    from navbench.study.store import open_cell, read_runs
 
     out = tmp_path / "store"
     plan = plan_of(matrix_text(("unaided",), runs=4, chunk_runs=4), registry)
@@ -440,7 +440,7 @@ def test_damaged_store_files_are_one_line_naming_the_file(tmp_path, registry):
     ``JSONDecodeError``, neither naming the file."""
     import json as json_module
 
-    from navbench.store import open_cell
+    from navbench.study.store import open_cell
 
     out = tmp_path / "store"
     run_store(plan_of(matrix_text(("unaided",), runs=2), registry), registry, out, SerialExecutor(registry))
@@ -479,7 +479,7 @@ def test_a_component_value_it_refuses_fails_the_plan_before_any_work(tmp_path, r
 
 def test_a_chunk_that_cannot_fit_in_memory_is_refused_with_one_that_does(registry):
     """Issue #13 item 9: one 100 000-run chunk failed every cell with MemoryError, without an estimate beforehand."""
-    from navbench.matrix import UNIT_BASE_BYTES, check_unit_memory, unit_memory_bytes
+    from navbench.study.matrix import UNIT_BASE_BYTES, check_unit_memory, unit_memory_bytes
 
     plan = plan_of(matrix_text(("unaided",), runs=100_000, chunk_runs=100_000), registry)
     per_run = unit_memory_bytes(plan, 1) - UNIT_BASE_BYTES  # 8 s at 100 Hz: 800 samples x 240 B

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from navbench import metrics
+from navbench.study import metrics
 
 
 def test_rms_over_runs_by_hand_and_exclusion():
@@ -123,7 +123,7 @@ def test_run_summary_with_fewer_outages_than_columns():
     """A scenario with one USBL outage still gives one row per run; the second drift column is NaN."""
     import xarray as xr
 
-    from navbench.metrics import run_summary
+    from navbench.study.metrics import run_summary
 
     n_runs, time_s = 3, np.arange(0.0, 100.0, 1.0)
     zeros = np.zeros((n_runs, time_s.size, 3))
@@ -145,7 +145,7 @@ def test_lost_runs_are_those_confidently_wrong_but_not_diverged():
     """``nees_mean`` is the time mean after settle_s; ``lost`` = not diverged and nees_mean > 100 x dof."""
     import xarray as xr
 
-    from navbench.metrics import LOST_NEES_FACTOR, run_summary
+    from navbench.study.metrics import LOST_NEES_FACTOR, run_summary
 
     time_s = np.arange(0.0, 100.0, 1.0)
     nees = np.full((4, time_s.size), 15.0)
@@ -181,7 +181,7 @@ def test_per_window_columns_by_hand():
     """Per-window RMS and NEES means over t0 <= t <= t1 only, against values worked out by hand."""
     import xarray as xr
 
-    from navbench.metrics import run_summary
+    from navbench.study.metrics import run_summary
 
     time_s = np.arange(0.0, 11.0, 1.0)  # 0, 1, …, 10 s
     pos = np.zeros((2, time_s.size, 3))

@@ -6,12 +6,13 @@ import numpy as np
 import pytest
 from short_scenarios import paper_scenario
 
-from navbench import so3
-from navbench.navigation import NavigationSystem, apply_correction
-from navbench.pipeline import get_truth, run_strategy
+from navbench.estimation import so3
 from navbench.protocols import NavState
 from navbench.rng import RunStreams
-from navbench.strategy import resolve_strategy
+from navbench.simulation.navigation import NavigationSystem
+from navbench.simulation.pipeline import get_truth, run_strategy
+from navbench.simulation.strategy import resolve_strategy
+from navbench_strapdown import StrapdownINS
 
 
 @pytest.fixture(scope="module")
@@ -48,7 +49,7 @@ def test_initial_errors_follow_table_iii(short):
     """Initial estimate errors have the Table III 1σ (chi-square check on 400 runs x 3 axes)."""
     scenario, registry = short
     truth = get_truth(scenario, registry)
-    from navbench.navigation import initial_nav_state
+    from navbench.simulation.navigation import initial_nav_state
 
     nav, sd = initial_nav_state(scenario, truth, RunStreams(0, tuple(range(400)), scenario.name))
     d_pos = (nav.pos_e - truth.pos_e[0]).ravel() / 5.0
@@ -59,7 +60,7 @@ def test_initial_errors_follow_table_iii(short):
     np.testing.assert_allclose(sd[:9], [5.0] * 3 + [0.5] * 3 + [np.deg2rad(1.0)] * 3)
 
 
-def test_apply_correction_is_eq7():
+def test_strapdown_correct_is_eq7():
     """R̂⁺ = R̃ᵀ(δλ) R̂⁻: correcting a state whose attitude error is exactly δλ recovers the truth."""
     rng = np.random.default_rng(1)
     truth_mat = so3.exp_so3(rng.normal(size=(5, 3)))
@@ -71,7 +72,7 @@ def test_apply_correction_is_eq7():
     before = nav.copy()
     dx = {"pos": before.pos_e - 1.0, "vel": before.vel_e * 0.5, "att": d_att,
           "bias_acc": before.bias_acc_b, "bias_gyro": before.bias_gyro_b * 2}
-    apply_correction(nav, dx)
+    StrapdownINS.correct(nav, dx)
     np.testing.assert_allclose(nav.mat_eb, truth_mat, atol=1e-14)
     np.testing.assert_allclose(nav.pos_e, 1.0, atol=1e-14)
     np.testing.assert_allclose(nav.vel_e, before.vel_e * 0.5, atol=1e-14)
@@ -110,7 +111,7 @@ def test_a_diverging_run_is_flagged_and_the_others_go_on(short, monkeypatch):
 
 
 def _diagnostic_system(propagator: dict, duration_s: float = 4.0, runs=(0, 1, 2)):
-    from navbench.strategy import strategy_from_mapping
+    from navbench.simulation.strategy import strategy_from_mapping
 
     scenario, registry = paper_scenario(duration_s=duration_s, name="diagnostic-test")
     strategy = strategy_from_mapping("diag", {"propagator": {"id": "strapdown", **propagator},

@@ -11,11 +11,11 @@ import pandas as pd
 import pytest
 from short_scenarios import paper_scenario
 
-from navbench.navigation import NavigationSystem
-from navbench.pipeline import get_truth
 from navbench.plugins import load_registry
 from navbench.rng import RunStreams
-from navbench.strategy import resolve_strategy
+from navbench.simulation.navigation import NavigationSystem
+from navbench.simulation.pipeline import get_truth
+from navbench.simulation.strategy import resolve_strategy
 from navbench.units import MG
 from navbench_vehicle_dynamics import aiding as vd
 
@@ -118,7 +118,7 @@ def test_the_bias_prior_reaches_the_filters_initial_covariance():
 @pytest.mark.parametrize("value", [-1.0, "0.6", True, float("inf")])
 def test_a_bad_bias_prior_is_one_line(value):
     from navbench.errors import ConfigError
-    from navbench.strategy import strategy_from_mapping
+    from navbench.simulation.strategy import strategy_from_mapping
 
     data = {"propagator": {"id": "strapdown", "acc_bias_prior_sd_mg": value}, "aiding": [{"id": "magnetometer"}]}
     scenario, registry = paper_scenario(duration_s=2.0, name="bias-prior-test")

@@ -18,11 +18,11 @@ import pandas as pd
 import pytest
 from scipy import stats
 
-from navbench.executors import SerialExecutor, run_matrix
-from navbench.matrix import resolve_matrix
 from navbench.plugins import load_registry
-from navbench.results import open_cell
-from navbench.store import ResultStore, read_manifest
+from navbench.study.executors import SerialExecutor, run_matrix
+from navbench.study.matrix import resolve_matrix
+from navbench.study.results import open_cell
+from navbench.study.store import ResultStore, read_manifest
 
 # A 12 s version of the paper's mission: two outages and a current window, all strategies of the headline table.
 TINY = textwrap.dedent("""
@@ -482,7 +482,11 @@ def test_sweep_section_figures_and_paper_cells(sweep_report):
 
 
 def test_swept_outage_windows_and_paper_levels():
-    from navbench.report import in_paper_configuration, paper_level, sweep_axes, swept_outage_windows
+    from navbench.report import in_paper_configuration, sweep_axes, swept_outage_windows
+    from navbench_morgado2014 import Morgado2014
+
+    paper = Morgado2014()
+    paper_level = paper.paper_level
 
     assert swept_outage_windows([[[90, 110]], [[90, 110], [160, 170]]]) == ((160.0, 160.0), (160.0, 170.0))
     assert swept_outage_windows([[[90, 110]], [[100, 120]]]) is None  # two windows differ, neither fixed start
@@ -492,11 +496,11 @@ def test_swept_outage_windows_and_paper_levels():
               "sweeps": [{"param": "aiding.vehicle_dynamics.level", "name": "s", "values": [1, 0.05, 0.3],
                           "labels": ["1", "0.05", "0.3"]}],
               "strategies": {"vd": {"aiding": [{"id": "vehicle_dynamics", "level": 1}]}}}
-    (axis,) = sweep_axes(config)
+    (axis,) = sweep_axes(config, paper)
     assert axis.numeric and axis.x == (0.03, 0.05, 0.3)  # an int level sits at its relative σ
-    assert [in_paper_configuration(config, {"strategy": "vd", "params": {"s": v}}) for v in axis.values] == [
+    assert [in_paper_configuration(config, {"strategy": "vd", "params": {"s": v}}, paper) for v in axis.values] == [
         True, False, True]
-    assert in_paper_configuration(config, {"strategy": "unaided", "params": {}})
+    assert in_paper_configuration(config, {"strategy": "unaided", "params": {}}, paper)
 
 
 def test_sweep_report_renders_in_chromium(sweep_report, tmp_path):
@@ -520,7 +524,9 @@ def test_sweep_report_renders_in_chromium(sweep_report, tmp_path):
     ([{"id": "usbl_tight"}, {"id": "magnetometer"}, {"id": "vehicle_dynamics", "settle_s": 0.0}], True),
 ])
 def test_only_the_papers_filters_get_paper_numbers(aiding, expected):
-    from navbench.report import is_paper_filter
+    from navbench_morgado2014 import Morgado2014
+
+    is_paper_filter = Morgado2014().is_reference_filter
 
     assert is_paper_filter({"propagator": {"id": "strapdown"}, "aiding": aiding}) is expected
 
@@ -532,7 +538,9 @@ def test_only_the_papers_filters_get_paper_numbers(aiding, expected):
     ({"id": "strapdown", "linearize_at": "truth"}, False),
 ])
 def test_ins_diagnostics_get_no_paper_numbers(propagator, expected):
-    from navbench.report import is_paper_filter
+    from navbench_morgado2014 import Morgado2014
+
+    is_paper_filter = Morgado2014().is_reference_filter
 
     aiding = [{"id": "usbl_tight"}, {"id": "magnetometer"}]
     assert is_paper_filter({"propagator": propagator, "aiding": aiding}) is expected
@@ -554,7 +562,7 @@ def test_report_figures_are_palette_pngs_that_look_the_same(tmp_path):
     import numpy as np
     from PIL import Image
 
-    from navbench.plotting import new_figure, save_figure
+    from navbench.report.plotting import new_figure, save_figure
 
     fig = new_figure(6.0, 3.0)
     ax = fig.add_subplot()

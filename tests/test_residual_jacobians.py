@@ -10,7 +10,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from navbench import so3, testing
+from navbench import testing
+from navbench.estimation import so3
 from navbench.plugins import load_registry
 
 BLOCKS = ("pos", "vel", "att", "bias_acc", "bias_gyro")

@@ -17,8 +17,8 @@ from short_scenarios import TINY_SCENARIO
 
 from navbench.cli import main
 from navbench.errors import ConfigError
-from navbench.results import open_cell
-from navbench.store import read_manifest, read_runs
+from navbench.study.results import open_cell
+from navbench.study.store import read_manifest, read_runs
 
 #: The tiny scenario with a [matrix] table: its seed and settle_s are what ``navbench run`` takes from it.
 MATRIX = TINY_SCENARIO + textwrap.dedent("""

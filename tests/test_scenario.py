@@ -14,7 +14,7 @@ import pytest
 from navbench import cli
 from navbench.errors import ConfigError
 from navbench.plugins import load_registry
-from navbench.scenario import load_scenario, resolve_scenario
+from navbench.simulation.scenario import load_scenario, resolve_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "benchmarks" / "morgado2014.toml"
@@ -262,7 +262,7 @@ def test_docs_list_every_key(registry):
     """docs/scenario.md documents every key of the core schema, the mission and each first-party sensor."""
     import inspect
 
-    from navbench import scenario as schema
+    from navbench.simulation import scenario as schema
 
     text = (ROOT / "docs" / "scenario.md").read_text()
     tables = {

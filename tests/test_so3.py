@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from navbench import so3
+from navbench.estimation import so3
 
 RNG = np.random.default_rng(20140101)
 

@@ -11,9 +11,9 @@ from scipy.linalg import expm
 from scipy.spatial.transform import Rotation
 
 from navbench.errors import ConfigError
+from navbench.estimation.so3 import exp_so3, log_so3, skew
 from navbench.protocols import ErrorLayout, NavState, Propagator
 from navbench.registry import Registry
-from navbench.so3 import exp_so3, log_so3, skew
 from navbench.units import DEG, DEG_PER_S, GRAVITY_LISBON, MG
 from navbench_strapdown import StrapdownINS, cycle_integrals, navbench_register, psd_from_sample_std
 from navbench_strapdown.ins import _bilinear_coefficients

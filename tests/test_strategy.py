@@ -7,7 +7,7 @@ import pytest
 
 from navbench.errors import ConfigError
 from navbench.plugins import load_registry
-from navbench.strategy import strategy_from_mapping
+from navbench.simulation.strategy import strategy_from_mapping
 
 REGISTRY = load_registry()
 

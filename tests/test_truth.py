@@ -1,4 +1,4 @@
-"""Truth generator (navbench.truth) and the Fig. 3 mission flown by the INFANTE surrogate (navbench_infante.mission)."""
+"""Truth generator (navbench.simulation.truth) and the Fig. 3 mission flown by the INFANTE surrogate (its mission)."""
 
 from __future__ import annotations
 
@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from navbench.so3 import euler_from_mat, log_so3, mat_from_euler
-from navbench.truth import ActuatorModel, Current, VehicleState, generate_truth
+from navbench.estimation.so3 import euler_from_mat, log_so3, mat_from_euler
+from navbench.simulation.truth import ActuatorModel, Current, VehicleState, generate_truth
 from navbench.units import DEG, GRAVITY_LISBON
 from navbench_infante.mission import TRANSPONDER_E_M, MissionParameters, fly_mission, paper_current
 
@@ -97,7 +97,7 @@ def test_mission_is_finite_and_actuators_within_limits(mission_truth):
                  "dtheta_b", "dvel_b"):
         assert np.all(np.isfinite(getattr(tr, name))), name
     assert np.abs(tr.fctrl[:, :4]).max() <= FIN_LIMIT
-    n_max = tr.attrs["actuators"]["upper"][4]
+    n_max = tr.attrs["actuator_model"]["upper"][4]
     assert tr.fctrl[:, 4].min() >= 0.0 and tr.fctrl[:, 4].max() <= n_max
     assert tr.attrs["plant"] == "infante" and tr.attrs["mission"]["duration_s"] == 200.0
     assert tr.attrs["integrator_rate_hz"] == 100.0

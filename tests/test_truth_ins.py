@@ -27,11 +27,11 @@ import numpy as np
 import pytest
 
 from navbench import cli
-from navbench.pipeline import get_truth
+from navbench.estimation.so3 import log_so3
 from navbench.plugins import load_registry
 from navbench.protocols import NavState
-from navbench.scenario import load_scenario
-from navbench.so3 import log_so3
+from navbench.simulation.pipeline import get_truth
+from navbench.simulation.scenario import load_scenario
 from navbench_strapdown import StrapdownINS
 
 PAPER = Path(__file__).resolve().parents[1] / "benchmarks" / "morgado2014.toml"

@@ -13,14 +13,16 @@ import pytest
 from scipy.stats import chi2
 from short_scenarios import PAPER_TOML
 
-from navbench import metrics, so3, testing
+from navbench import testing
 from navbench.config import load_toml
 from navbench.errors import ConfigError
-from navbench.pipeline import run_strategy
+from navbench.estimation import so3
 from navbench.plugins import load_registry
 from navbench.rng import RunStreams
-from navbench.scenario import resolve_scenario
-from navbench.strategy import resolve_strategy
+from navbench.simulation.pipeline import run_strategy
+from navbench.simulation.scenario import resolve_scenario
+from navbench.simulation.strategy import resolve_strategy
+from navbench.study import metrics
 from navbench_usbl import geometry
 from navbench_usbl.loose import UsblLooseAiding
 from navbench_usbl.sensor import UsblSensor

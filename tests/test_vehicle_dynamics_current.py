@@ -14,13 +14,13 @@ import pytest
 from navbench import testing
 from navbench.config import load_toml
 from navbench.errors import ConfigError
-from navbench.navigation import NavigationSystem
-from navbench.pipeline import get_truth
 from navbench.plugins import load_registry
 from navbench.protocols import NavState, StepContext
 from navbench.rng import RunStreams
-from navbench.scenario import resolve_scenario
-from navbench.strategy import strategy_from_mapping
+from navbench.simulation.navigation import NavigationSystem
+from navbench.simulation.pipeline import get_truth
+from navbench.simulation.scenario import resolve_scenario
+from navbench.simulation.strategy import strategy_from_mapping
 
 REGISTRY = load_registry()
 VD = REGISTRY.get("aiding", "vehicle_dynamics").obj

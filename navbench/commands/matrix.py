@@ -39,9 +39,9 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from navbench.commands import load_registry
-    from navbench.executors import Progress, make_executor, run_matrix
-    from navbench.matrix import available_memory_bytes, check_unit_memory, load_matrix
-    from navbench.store import ResultStore
+    from navbench.study.executors import Progress, make_executor, run_matrix
+    from navbench.study.matrix import available_memory_bytes, check_unit_memory, load_matrix
+    from navbench.study.store import ResultStore
 
     # Everything is validated before the store is touched: a bad file writes nothing.
     registry = load_registry(args)

@@ -30,7 +30,7 @@ def run(args: argparse.Namespace) -> int:
     from navbench.commands import load_registry
     from navbench.errors import ConfigError
     from navbench.report import build_report, check_report_out
-    from navbench.store import read_manifest
+    from navbench.study.store import read_manifest
 
     results_dir = Path(args.results_dir)
     out = Path(args.out) if args.out else results_dir / "report"

@@ -1,9 +1,9 @@
 """``navbench run FILE --strategy ID --runs N [--seed S] --out DIR``: one strategy of a scenario, as a one-cell store.
 
 The run is a one-cell matrix (the strategy on the file's scenario, no sweeps) computed by the machinery of
-``navbench matrix`` — :func:`navbench.matrix.resolve_matrix`, :func:`navbench.executors.run_matrix` and
-:class:`navbench.store.ResultStore` — so ``DIR`` is a result store (``manifest.json`` with checksums,
-``cells/<strategy>.nc``, ``runs.parquet``) that ``navbench report DIR`` and ``navbench.results.open_cell(DIR, ID)``
+``navbench matrix`` — :func:`navbench.study.matrix.resolve_matrix`, :func:`navbench.study.executors.run_matrix` and
+:class:`navbench.study.store.ResultStore` — so ``DIR`` is a result store (``manifest.json`` with checksums,
+``cells/<strategy>.nc``, ``runs.parquet``) that ``navbench report DIR`` and ``open_cell(DIR, ID)``
 read, and its numbers are those of ``navbench matrix`` for the same strategy, seed and runs.
 """
 
@@ -42,12 +42,12 @@ def run(args: argparse.Namespace) -> int:
 
     from navbench.config import check_value
     from navbench.errors import ConfigError
-    from navbench.executors import Progress, make_executor, run_matrix
-    from navbench.matrix import MATRIX_FIELDS, available_memory_bytes, check_unit_memory, resolve_matrix
-    from navbench.navigation import record_every
-    from navbench.scenario import load_scenario
-    from navbench.store import MANIFEST, ResultStore
-    from navbench.strategy import resolve_strategy
+    from navbench.simulation.navigation import record_every
+    from navbench.simulation.scenario import load_scenario
+    from navbench.simulation.strategy import resolve_strategy
+    from navbench.study.executors import Progress, make_executor, run_matrix
+    from navbench.study.matrix import MATRIX_FIELDS, available_memory_bytes, check_unit_memory, resolve_matrix
+    from navbench.study.store import MANIFEST, ResultStore
 
     # Everything is validated before --out is touched: bad input writes nothing.
     if args.runs < 1:
@@ -125,7 +125,7 @@ class _CellFailed(NavbenchError):
 
 def _cells_of(out) -> str:
     """``cells: a, b`` of the store in ``out`` for the refusal message ('' when its manifest cannot be read)."""
-    from navbench.store import read_manifest
+    from navbench.study.store import read_manifest
 
     try:
         cells = read_manifest(out).get("cells") or {}

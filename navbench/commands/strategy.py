@@ -35,7 +35,7 @@ def _parameters(factory, given) -> list[dict]:
 
 def describe(strategy_id: str, registry, inline=None, source: str | None = None) -> dict:
     """The strategy as a JSON-able mapping (see the command's description)."""
-    from navbench.strategy import resolve_strategy
+    from navbench.simulation.strategy import resolve_strategy
 
     strategy = resolve_strategy(strategy_id, registry, inline)
     if inline and strategy_id in inline:

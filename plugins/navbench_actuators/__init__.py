@@ -9,4 +9,4 @@ __all__ = ["ActuatorSensor"]
 @hookimpl
 def navbench_register(registry):
     """Register the ``actuators`` sensor."""
-    registry.add("sensor", "actuators", ActuatorSensor)
+    registry.add_sensor("actuators", ActuatorSensor)

@@ -17,7 +17,7 @@ from navbench.config import Field, check_value
 from navbench.errors import ConfigError
 from navbench.protocols import SensorData, Truth
 from navbench.rng import RunStreams
-from navbench.sampling import sample_indices
+from navbench.simulation.sampling import sample_indices
 
 #: Names and units of the five control inputs, in f_ctrl order.
 FCTRL_NAMES: tuple[str, ...] = ("delta_bc_rad", "delta_sc_rad", "delta_d_rad", "delta_r_rad", "n_radps")

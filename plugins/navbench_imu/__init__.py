@@ -9,4 +9,4 @@ __all__ = ["ImuNoise", "ImuSensor", "random_walk_psd", "white_noise_psd"]
 @hookimpl
 def navbench_register(registry):
     """Register the ``imu`` sensor."""
-    registry.add("sensor", "imu", ImuSensor)
+    registry.add_sensor("imu", ImuSensor)

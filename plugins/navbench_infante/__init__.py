@@ -9,16 +9,17 @@ The plant factory accepts ``params`` (an :class:`~navbench_infante.model.Infante
 """
 
 from navbench import hookimpl
-from navbench_infante.model import InfanteParameters, InfantePlant, nominal_parameters
+from navbench_infante.model import InfanteDynamics, InfanteParameters, nominal_parameters
 from navbench_infante.perturb import perturbed_parameters
+from navbench_infante.plant import InfantePlant
 
-__all__ = ["InfanteParameters", "InfantePlant", "nominal_parameters", "perturbed_parameters"]
+__all__ = ["InfanteDynamics", "InfanteParameters", "InfantePlant", "nominal_parameters", "perturbed_parameters"]
 
 
 @hookimpl
 def navbench_register(registry):
-    """Registers plant ``infante`` (the INFANTE AUV surrogate)."""
-    registry.add(
-        "plant", "infante", InfantePlant,
+    """Registers plant ``infante`` (the INFANTE AUV surrogate), the default plant of a scenario."""
+    registry.add_plant(
+        "infante", InfantePlant, default=True,
         description="INFANTE AUV surrogate (Table I rigid body + NPS AUV II hydrodynamics), batched over runs",
     )

@@ -24,10 +24,10 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from navbench.errors import ConfigError
-from navbench.so3 import angle_wrap, euler_from_mat, mat_from_euler
-from navbench.truth import ActuatorModel, Current, VehicleState, generate_truth
+from navbench.estimation.so3 import angle_wrap, euler_from_mat, mat_from_euler
+from navbench.simulation.truth import ActuatorModel, Current, VehicleState, generate_truth
 from navbench.units import DEG
-from navbench_infante.model import InfantePlant, parameter_table
+from navbench_infante.model import InfanteDynamics, parameter_table
 
 #: Transponder position of the paper (§V-A), e frame, m.
 TRANSPONDER_E_M = (0.0, 200.0, 0.0)
@@ -189,7 +189,7 @@ def paper_current() -> Current:
 def fly_mission(
     mission: MissionParameters | None = None,
     *,
-    plant: InfantePlant | None = None,
+    plant: InfanteDynamics | None = None,
     current: Current | None = None,
     gains: AutopilotGains | None = None,
     imu_rate_hz: float = 100.0,
@@ -200,7 +200,7 @@ def fly_mission(
     current: default :func:`paper_current`; pass ``Current()`` for none.
     """
     mission = mission or MissionParameters()
-    plant = plant or InfantePlant()
+    plant = plant or InfanteDynamics()
     if plant.n_runs != 1:
         raise ValueError(f"the truth flies one parameter set, got a plant of {plant.n_runs}")
     current = paper_current() if current is None else current

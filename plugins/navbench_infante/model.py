@@ -36,7 +36,7 @@ from types import MappingProxyType
 import numpy as np
 from scipy.special import elliprd
 
-from navbench.so3 import skew
+from navbench.estimation.so3 import skew
 
 PARAMETERS_FILE = Path(__file__).with_name("parameters.toml")
 
@@ -312,11 +312,11 @@ def _rigid_terms(mass, cg, inertia, net_weight, arm, added_mass=None) -> list[tu
 _JAC_STATE = (_U, _V, _W, _P, _Q, _R, _UEPS, _PROP)
 _JAC_FINS = (_DB2, _DS, _DD, _DR)
 
-# Output columns of the (…, N, 6, X) result of InfantePlant._evaluate: q̇ itself, then ∂q̇/∂(v_b, ω, δλ, f_ctrl).
+# Output columns of the (…, N, 6, X) result of InfanteDynamics._evaluate: q̇ itself, then ∂q̇/∂(v_b, ω, δλ, f_ctrl).
 _COL_VALUE, _COL_VEL, _COL_OMEGA, _COL_ATT, _COL_FCTRL = 0, slice(1, 4), slice(4, 7), slice(7, 10), slice(10, 15)
 _N_COLS_STATE, _N_COLS_FULL = 10, 15
 
-# Cross-flow drag contributions (see InfantePlant._crossflow): per generalised force (dof, component i of the local
+# Cross-flow drag contributions (see InfanteDynamics._crossflow): per generalised force (dof, component i of the local
 # flow (v + x r, w − x q), power k of x in the strip sum, sign of −d), and per velocity (column, component j it moves,
 # extra power of x, sign): v and w move the two components directly, r and q through ±x.
 _CROSSFLOW_DOFS = ((1, 0, 0, -1.0), (2, 1, 0, -1.0), (4, 1, 1, 1.0), (5, 0, 1, -1.0))
@@ -354,7 +354,7 @@ class _SparsePolynomial:
     so its cost is a fixed handful of array operations whatever the number of terms. The monomials ``τ`` needs come
     first (``value_block``), those only the derivatives need after (``jac_block``).
 
-    terms: ``(dof, factors, coefficient (N,))`` as built by :class:`InfantePlant`.
+    terms: ``(dof, factors, coefficient (N,))`` as built by :class:`InfanteDynamics`.
     """
 
     def __init__(self, terms, n_runs: int) -> None:
@@ -429,42 +429,21 @@ class _SparsePolynomial:
         return out.reshape(6, n_vars, *rows.shape[1:])
 
 
-class InfantePlant:
-    """The INFANTE AUV surrogate: ``(f_v, f_ω) = f(v_r, ω, R, f_ctrl; Θ)`` for ``N`` parameter sets at once.
+class InfanteDynamics:
+    """The INFANTE AUV surrogate's dynamics: ``(f_v, f_ω) = f(v_r, ω, R, f_ctrl; Θ)`` for ``N`` parameter sets at once
+    (the registered plant, with its mission and perturbations, is :class:`navbench_infante.plant.InfantePlant`).
 
     Construction precomputes every dimensional coefficient and the inverse mass matrix ``(M_RB + M_A)⁻¹`` (N, 6, 6),
     so one evaluation costs a fixed handful of array operations whatever ``N`` is. The Jacobians are analytic
     (:meth:`accelerations_and_jacobians`).
 
-    params: a batch of parameter sets (default: one nominal set), or ``perturbation`` (level 0–3, or a float relative
-    σ) with ``streams`` (:class:`navbench.rng.RunStreams`) to draw one perturbed set per run.
+    params: a batch of parameter sets (default: one nominal set).
     """
 
     id = "infante"
 
-    # -- truth generation (the core's scenario layer calls these two; see navbench.pipeline) --------------------------
-    @staticmethod
-    def mission_type():
-        """The type of ``[truth.mission]``: :class:`navbench_infante.mission.MissionParameters`."""
-        from navbench_infante.mission import MissionParameters
-
-        return MissionParameters
-
-    @staticmethod
-    def fly(mission, current, imu_rate_hz: float, integrator_rate_hz: float):
-        """The truth of ``mission`` flown by the nominal surrogate (:func:`navbench_infante.mission.fly_mission`)."""
-        from navbench_infante.mission import fly_mission
-
-        return fly_mission(mission, current=current, imu_rate_hz=imu_rate_hz, integrator_rate_hz=integrator_rate_hz)
-
-    def __init__(self, params: InfanteParameters | None = None, *, perturbation=None, streams=None) -> None:
-        if params is None:
-            if perturbation is None or streams is None:
-                params = nominal_parameters(1 if streams is None else streams.n_runs)
-            else:
-                from navbench_infante.perturb import perturbed_parameters
-
-                params = perturbed_parameters(perturbation, streams)
+    def __init__(self, params: InfanteParameters | None = None) -> None:
+        params = nominal_parameters() if params is None else params
         self.params = params
         geo = params.geometry
         rho, length = params.density_kg_m3, geo.length_m

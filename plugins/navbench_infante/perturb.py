@@ -28,12 +28,15 @@ from navbench_infante.model import InfanteParameters, nominal_parameters, parame
 
 STREAM = "plant_params"
 MAX_RELATIVE_SIGMA = 0.5
+#: Relative 1σ of the hydrodynamic coefficients at levels 0, 1, 2, 3 (``parameters.toml``, ``[perturbation]``; paper
+#: §V-B: nominal, 3 %, 10 %, 30 %): the one place a level is defined (the VD aiding and the paper's report read it).
+LEVEL_SIGMAS: tuple[float, ...] = tuple(float(s) for s in parameter_table()["perturbation"]["relative_sigma"])
 
 
 def relative_sigma(level: int | float) -> float:
     """The relative 1σ of the hydrodynamic coefficients for a level (int 0–3) or a float σ in [0, 0.5]."""
     if isinstance(level, numbers.Integral) and not isinstance(level, bool):
-        sigmas = parameter_table()["perturbation"]["relative_sigma"]
+        sigmas = LEVEL_SIGMAS
         if not 0 <= level < len(sigmas):
             raise ValueError(f"perturbation level {level} not in 0..{len(sigmas) - 1}")
         return float(sigmas[level])

@@ -10,5 +10,5 @@ __all__ = ["MagnetometerAiding", "MagnetometerSensor"]
 @hookimpl
 def navbench_register(registry):
     """Register the ``magnetometer`` sensor and the ``magnetometer`` aiding source."""
-    registry.add("sensor", "magnetometer", MagnetometerSensor)
-    registry.add("aiding", "magnetometer", MagnetometerAiding)
+    registry.add_sensor("magnetometer", MagnetometerSensor)
+    registry.add_aiding("magnetometer", MagnetometerAiding)

@@ -15,8 +15,8 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from navbench import so3
 from navbench.aiding import SampledAidingSource
+from navbench.estimation import so3
 from navbench.protocols import RunSetup, StepContext
 
 TESLA_TO_NT = 1e9

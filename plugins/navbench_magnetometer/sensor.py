@@ -15,7 +15,7 @@ import numpy as np
 from navbench.config import Field, check_array, check_value
 from navbench.protocols import SensorData, Truth
 from navbench.rng import RunStreams
-from navbench.sampling import sample_indices
+from navbench.simulation.sampling import sample_indices
 from navbench.units import MICROGAUSS, NANOTESLA
 
 

@@ -8,5 +8,5 @@ __all__ = ["StrapdownINS", "cycle_integrals", "navbench_register", "psd_from_sam
 
 @hookimpl
 def navbench_register(registry):
-    """Register the propagator ``strapdown``."""
-    registry.add("propagator", "strapdown", StrapdownINS)
+    """Register the propagator ``strapdown``, the default INS of a strategy."""
+    registry.add_propagator("strapdown", StrapdownINS, default=True)

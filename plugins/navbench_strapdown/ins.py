@@ -44,8 +44,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from navbench.errors import ConfigError
-from navbench.protocols import ErrorModel, ImuStep, NavState
-from navbench.so3 import skew
+from navbench.estimation.so3 import exp_so3, log_so3, skew
+from navbench.protocols import ErrorModel, ImuStep, NavState, SensorData, Truth
 from navbench.units import DEG_PER_S, GRAVITY_LISBON, MG
 
 __all__ = ["SECOND_ORDER_TERMS", "CycleIntegrals", "StrapdownINS", "cycle_integrals", "psd_from_sample_std"]
@@ -419,6 +419,30 @@ class StrapdownINS:
         return new, imu
 
     # -- error model ---------------------------------------------------------------------------------------------
+
+    @staticmethod
+    def correct(nav: NavState, dx) -> None:
+        """Direct feedback, paper eq. (7) and below: R̂⁺ = R̃ᵀ(δλ̂) R̂⁻, p̂⁺ = p̂⁻ − δp̂, … (in place); ``dx`` maps the
+        base blocks to (N, 3)."""
+        nav.pos_e -= dx["pos"]
+        nav.vel_e -= dx["vel"]
+        nav.mat_eb = exp_so3(-dx["att"]) @ nav.mat_eb  # R̃ᵀ(δλ) = R̃(−δλ)
+        nav.bias_acc_b -= dx["bias_acc"]
+        nav.bias_gyro_b -= dx["bias_gyro"]
+
+    @staticmethod
+    def true_error(nav: NavState, truth: Truth, index: int, inertial: SensorData) -> dict[str, np.ndarray]:
+        """The error of ``nav`` against truth sample ``index`` in the paper's definition (eq. 3): δp = p̂ − p,
+        δv = v̂ − v, δλ with R̃(δλ) = R̂ Rᵀ, δb = b̂ − b (the inertial sensor's true biases over the interval that
+        ended at ``index``); {block: (N, 3)}."""
+        bias_index = max(index - 1, 0)
+        return {
+            "pos": nav.pos_e - truth.pos_e[index],
+            "vel": nav.vel_e - truth.vel_e[index],
+            "att": log_so3(nav.mat_eb @ truth.mat_eb[index].T),
+            "bias_acc": nav.bias_acc_b - inertial.truth["bias_acc_b"][:, bias_index],
+            "bias_gyro": nav.bias_gyro_b - inertial.truth["bias_gyro_b"][:, bias_index],
+        }
 
     def error_model(self, nav: NavState, imu: ImuStep) -> ErrorModel:
         """Continuous-time error dynamics, paper eq. (3), in block form over the base error blocks.

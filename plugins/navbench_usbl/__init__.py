@@ -13,7 +13,7 @@ __all__ = ["UsblLooseAiding", "UsblSensor", "UsblTightAiding"]
 def navbench_register(registry):
     """Register the ``usbl`` sensor, the ``usbl_tight`` and ``usbl_loose`` aiding sources, and the strategies of
     ``strategies.toml`` (``unaided-lc``, ``vd-l1-lc``)."""
-    registry.add("sensor", "usbl", UsblSensor)
-    registry.add("aiding", "usbl_tight", UsblTightAiding)
-    registry.add("aiding", "usbl_loose", UsblLooseAiding)
+    registry.add_sensor("usbl", UsblSensor)
+    registry.add_aiding("usbl_tight", UsblTightAiding)
+    registry.add_aiding("usbl_loose", UsblLooseAiding)
     registry.add_strategies(__name__)  # strategies.toml: the strategies, as data

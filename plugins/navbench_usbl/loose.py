@@ -40,9 +40,9 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from navbench import so3
 from navbench.aiding import SampledAidingSource
 from navbench.errors import ConfigError
+from navbench.estimation import so3
 from navbench.protocols import RunSetup, StepContext
 from navbench_usbl import geometry
 

@@ -47,7 +47,7 @@ from navbench.config import Field, check_array, check_value
 from navbench.errors import ConfigError
 from navbench.protocols import SensorData, Truth
 from navbench.rng import RunStreams
-from navbench.sampling import sample_indices
+from navbench.simulation.sampling import sample_indices
 from navbench.units import DEG
 from navbench_usbl import geometry
 
@@ -181,6 +181,7 @@ class UsblSensor:
             time_s=time_s,
             values={"range_m": values[..., :m], "rdoa_m": values[..., m:], "bearing_rad": bearing_rad},
             valid=valid,
+            outages_s=self.outages_s,
         )
 
 

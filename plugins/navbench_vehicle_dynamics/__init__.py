@@ -6,5 +6,5 @@ from navbench_vehicle_dynamics.aiding import VehicleDynamicsAiding
 
 @hookimpl
 def navbench_register(registry):
-    registry.add("aiding", "vehicle_dynamics", VehicleDynamicsAiding)
+    registry.add_aiding("vehicle_dynamics", VehicleDynamicsAiding)
     registry.add_strategies(__name__)  # strategies.toml: the strategies, as data

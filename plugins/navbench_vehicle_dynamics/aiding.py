@@ -40,8 +40,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from navbench import so3
 from navbench.errors import ConfigError
+from navbench.estimation import so3
 from navbench.protocols import AidingResult, ErrorModel, NavState, RunSetup, StepContext, Truth
 
 # Central-difference steps: O(h²) truncation with h ~ 1e-4 of the variables' scale (m/s, rad/s, rad) keeps the

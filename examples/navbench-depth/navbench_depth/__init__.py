@@ -17,7 +17,7 @@ __all__ = ["DepthAiding", "DepthBiasAiding", "DepthSensor"]
 def navbench_register(registry):
     """Register the ``depth`` sensor, the ``depth`` and ``depth_bias`` aiding sources and the strategies of
     ``strategies.toml``."""
-    registry.add("sensor", "depth", DepthSensor)
-    registry.add("aiding", "depth", DepthAiding)
-    registry.add("aiding", "depth_bias", DepthBiasAiding)
+    registry.add_sensor("depth", DepthSensor)
+    registry.add_aiding("depth", DepthAiding)
+    registry.add_aiding("depth_bias", DepthBiasAiding)
     registry.add_strategies(__name__)  # strategies.toml: the strategies, as data

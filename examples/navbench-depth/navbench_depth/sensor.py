@@ -20,7 +20,7 @@ from navbench.config import Field, check_value, check_windows
 from navbench.errors import ConfigError
 from navbench.protocols import SensorData, Truth
 from navbench.rng import RunStreams
-from navbench.sampling import sample_indices
+from navbench.simulation.sampling import sample_indices
 
 #: Outage window ends are widened by this much (s) so that a sample time off by rounding is still inside.
 _OUTAGE_EPS_S = 1e-9

@@ -16,7 +16,7 @@ from navbench.errors import ConfigError
 from navbench.plugins import load_registry
 from navbench.protocols import RunSetup
 from navbench.rng import RunStreams, run_generator
-from navbench.strategy import resolve_strategy
+from navbench.simulation.strategy import resolve_strategy
 from navbench.testing import DEFAULT_SCENARIO_FILE, check_aiding_source, make_context
 
 import navbench_depth

@@ -6,6 +6,9 @@ from navbench import hookimpl
 class FakeDvl:
     """Fake DVL aiding source (plugin-loading tests)."""
 
+    def residual(self, ctx):  # navbench.protocols.AidingSource, checked when the source is registered
+        return None
+
 
 @hookimpl
 def navbench_register(registry):

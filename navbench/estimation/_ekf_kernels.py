@@ -1,6 +1,6 @@
-"""Compiled kernels of the EKF hot path: the ``"numba"`` backend of :class:`navbench.ekf.ErrorStateEKF`.
+"""Compiled kernels of the EKF hot path: the ``"numba"`` backend of :class:`navbench.estimation.ekf.ErrorStateEKF`.
 
-Layout. The kernels work through the runs in groups of ``lanes`` (chosen per N by ``navbench.ekf._lanes``) laid
+Layout. The kernels work through the runs in groups of ``lanes`` (chosen per N by ``ekf._lanes``) laid
 out runs-last: P lives persistently as ``P_g (n_groups, n, n, lanes)`` (:func:`runs_to_groups`,
 :func:`groups_to_runs` convert), the aiding result is packed into the same layout by :func:`pack_result`, and the
 error-model blocks into runs-last packs by :func:`pack_model`; ``x (N, n)`` stays runs-first (small). Every scalar
@@ -10,7 +10,7 @@ SLP vectoriser off, emits scalar code (3x slower). The per-run alternative (row 
 run) was ~1.5x slower: short rows leave the vector units waiting on the accumulator's round trip through memory
 (``benchmarks/ekf.md``).
 
-Sparsity. The block structure comes in as index arrays built once per structure by ``navbench.ekf``: the
+Sparsity. The block structure comes in as index arrays built once per structure by ``navbench.estimation.ekf``: the
 element-level patterns of the matrices (CSR rows: row ``i`` reads columns ``idx[ptr[i]:ptr[i + 1]]``), the entry
 maps of the packed F, G and PSD blocks, and index programs of the sparse-sparse products (:func:`_pair_product`);
 zero blocks cost nothing. Sparse matrices live compactly on their patterns, ``(nnz, lanes)``, not as dense
@@ -37,7 +37,7 @@ def _pair_product(ws, prog, scale):
     """A sparse product on compact storage, in the rows of ``ws (rows, lanes)`` (the kernel's compact scratch):
     ``out[e] = scale · Σ_q x[ia[q]] y[ib[q]] + add[iadd[e]]`` per lane, ``q`` over the pairs ``ptr[e]:ptr[e + 1]``
     of output entry ``e`` (the structurally non-zero products only), where ``out, x, y, add`` are ``ws`` from the
-    rows ``o0, x0, y0, a0`` on. ``prog`` (built by ``navbench.ekf._pair_program``): ``[n_out, o0, x0, y0, a0,
+    rows ``o0, x0, y0, a0`` on. ``prog`` (built by ``navbench.estimation.ekf._pair_program``): ``[n_out, o0, x0, y0, a0,
     ptr (n_out + 1), ia, ib, iadd (n_out)]``. Every entry's pairs are padded to a multiple of three, and a missing
     add term is given, with ``ws``'s last row, which holds zeros (``0·0`` and ``+ 0`` change no bits). So an entry
     of up to three pairs (most of them) is one pass over the lanes, ``(p₁ + p₂ + p₃)·scale + add``; longer ones

@@ -3,7 +3,7 @@
 Every function draws from :class:`navbench.report.CellSummary` objects (already reduced over runs, so no figure
 touches a run axis), shades the USBL outages and the current window on every time panel, draws one line per cell
 in a colour that is the same in every figure (:func:`cell_colors`), and saves through
-:func:`navbench.plotting.save_figure` (atomic; PNG, SVG or PDF from the extension). Angles are drawn in degrees,
+:func:`navbench.report.plotting.save_figure` (atomic; PNG, SVG or PDF from the extension). Angles are drawn in degrees,
 everything else in SI.
 """
 
@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from navbench.plotting import CURRENT_STYLE, OUTAGE_STYLE, new_figure, save_figure, shade_windows, window_handles
+from navbench.report.plotting import CURRENT_STYLE, OUTAGE_STYLE, new_figure, save_figure, shade_windows, window_handles
 from navbench.units import DEG
 
 if TYPE_CHECKING:  # pragma: no cover

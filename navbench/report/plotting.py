@@ -10,8 +10,6 @@ Units on every axis label; SI inside, degrees and rpm only here at the edge.
 
 from __future__ import annotations
 
-import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -23,9 +21,11 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
+from navbench.atomic import write_atomically
 from navbench.errors import ConfigError
+from navbench.estimation.so3 import euler_from_mat
 from navbench.protocols import Truth
-from navbench.so3 import euler_from_mat
+from navbench.simulation.truth import ACTUATOR_LIMITS
 from navbench.units import DEG, RPM
 
 #: File extensions :func:`save_figure` writes, with the matplotlib format of each.
@@ -66,21 +66,15 @@ def save_figure(fig: Figure, path: str | Path, dpi: int = 130) -> Path:
     of a 20-cell sweep, whose index.html embeds every figure, under 5 MB.
     """
     path = check_figure_path(path, "figure path")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    try:
+
+    def write(tmp: str) -> None:
         # SVG text as <text>, not outlines: searchable, editable and smaller.
         with rc_context({"svg.fonttype": "none"}):
             fig.savefig(tmp, format=FIGURE_FORMATS[path.suffix.lower()], dpi=dpi)
         if path.suffix.lower() == ".png":
             _to_palette_png(tmp)
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; a figure gets the permissions open() would give
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+
+    return write_atomically(path, write, suffix=path.suffix)
 
 
 def _to_palette_png(path: str) -> None:
@@ -91,12 +85,6 @@ def _to_palette_png(path: str) -> None:
         palette = image.convert("RGB").quantize(colors=256, method=Image.Quantize.MEDIANCUT,
                                                 dither=Image.Dither.NONE)
     palette.save(path, format="PNG", optimize=True)
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def shade_windows(
@@ -165,7 +153,8 @@ def plot_mission(
     water; fin angles; propeller rpm; distance to the transponder with the USBL fixes (kept / lost in outages).
     Outage and current windows are shaded and labelled on every time panel.
 
-    truth: :class:`~navbench.protocols.Truth` · scenario: a :class:`~navbench.scenario.Scenario` (name, rates,
+    truth: :class:`~navbench.protocols.Truth` · scenario: a :class:`~navbench.simulation.scenario.Scenario` (name,
+    rates,
     current) · transponder_e_m (3,) m, e frame, and outages_s ``[[t0, t1], ...]`` s: default from
     ``[sensors.usbl]`` · usbl_time_s (T_s,), usbl_valid (T_s,) bool: the fix times and which survive the outages
     (omitted: no fix markers) · plant_label: the vehicle model's one-line description (the figure states it) ·
@@ -173,15 +162,19 @@ def plot_mission(
     """
     path = check_figure_path(path, "figure path")
     data = scenario.data
-    usbl_cfg = data.get("sensors", {}).get("usbl", {})
-    if transponder_e_m is None:
-        transponder_e_m = usbl_cfg.get("transponder_e_m", truth.attrs.get("transponder_e_m"))
-    outages_s = [list(w) for w in (usbl_cfg.get("outages_s", []) if outages_s is None else outages_s)]
+    if transponder_e_m is None:  # the first sensor with a transponder (a USBL), else the truth's own
+        transponder_e_m = next((params["transponder_e_m"] for params in data.get("sensors", {}).values()
+                                if "transponder_e_m" in params), truth.attrs.get("transponder_e_m"))
+    if outages_s is None:
+        from navbench.simulation.scenario import outage_windows
+
+        outages_s = outage_windows(data)
+    outages_s = [list(w) for w in outages_s]
     current = dict(data["truth"]["current"])
     current = current if current["speed_mps"] > 0.0 else None
     current_windows = [[current["start_s"], current["end_s"]]] if current else []
-    if fin_limit_deg is None and "actuators" in truth.attrs:
-        fin_limit_deg = float(np.max(np.abs(truth.attrs["actuators"]["upper"][:4]))) / DEG
+    if fin_limit_deg is None and ACTUATOR_LIMITS in truth.attrs:
+        fin_limit_deg = float(np.max(np.abs(truth.attrs[ACTUATOR_LIMITS]["upper"][:4]))) / DEG
     plant_label = plant_label or f"plant {data['truth']['plant']!r}"
 
     t = np.asarray(truth.time_s)
@@ -337,3 +330,18 @@ __all__ = [
     "CURRENT_STYLE", "FIGURE_FORMATS", "FIN_LABELS", "OUTAGE_STYLE", "check_figure_path", "new_figure",
     "plot_mission", "save_figure", "shade_windows", "window_handles",
 ]
+
+
+def plot_summarized_mission(truth, scenario, summary: dict[str, Any], path):
+    """The Fig. 3 mission figure of a scenario, annotated from its summary
+    (:func:`navbench.simulation.summary.summarize`). Returns the path."""
+    beacon = summary["beacon"]
+    return plot_mission(
+        truth, scenario, path,
+        transponder_e_m=beacon["transponder_e_m"] if beacon else None,
+        outages_s=beacon["outages_s"] if beacon else [],
+        usbl_time_s=beacon["time_s"] if beacon else None,
+        usbl_valid=beacon["valid"] if beacon else None,
+        plant_label=summary["plant_description"] or summary["plant"],
+        fin_limit_deg=summary["fin_limit_deg"],
+    )

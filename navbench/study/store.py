@@ -3,7 +3,7 @@
 Layout (format ``navbench-store/1``, documented in ``docs/results.md``)::
 
     DIR/manifest.json                      resolved config + hash, seed, versions, git commit, sessions, cell status
-    DIR/runs.parquet                       one row per (cell, run): the metrics of navbench.metrics.run_summary
+    DIR/runs.parquet                       one row per (cell, run): the metrics of navbench.study.metrics.run_summary
     DIR/cells/<cell>.nc                    the cell's dataset, runs 0 … N-1 (netCDF3 through scipy, float32)
     DIR/cells/<cell>.runs.parquet          the cell's rows of runs.parquet (so a resume need not reread datasets)
     DIR/cells/<cell>/chunk-<a>-<b>.nc      work-unit results of a cell not yet assembled (removed when it is)
@@ -363,8 +363,8 @@ class ResultStore:
         return table
 
     def _run_table(self, cell, ds):
-        """The cell's rows of ``runs.parquet``: :func:`navbench.metrics.run_summary` over the scenario's windows."""
-        from navbench.metrics import run_summary, scenario_windows
+        """The cell's rows of ``runs.parquet``: ``metrics.run_summary`` over the scenario's windows."""
+        from navbench.study.metrics import run_summary, scenario_windows
 
         settle_s = self._plan.settle_s
         table = run_summary(ds, cell.outages_s, settle_s, scenario_windows(cell.scenario.data, settle_s))
@@ -377,7 +377,7 @@ class ResultStore:
 
         if table is None:
             path = self.cell_table_path(cell.id)
-            from navbench.metrics import scenario_windows
+            from navbench.study.metrics import scenario_windows
 
             try:
                 if not self._intact(path):

@@ -15,7 +15,9 @@
 
 Each cell is loaded, reduced over runs (:func:`summarize_cell`) and released before the next is read, so a
 300-run matrix needs one cell's dataset in memory at a time. Definitions of every number are in
-``docs/report.md``; the paper's numbers, with the sentence each comes from, are in :data:`PAPER_CLAIMS`.
+``docs/report.md``. The paper is not in this module: the reference study a store is compared with (its numbers, each
+with the sentence it comes from, which cells are its filters, what its levels are) is a ``report_section`` a plugin
+registers (:func:`select_reference`; the paper's is ``navbench_morgado2014``).
 
 Drifts use each cell's own USBL outages (the base scenario with the cell's scenario-sweep values applied,
 :func:`cell_scenario`), so under an outage sweep every cell is measured over its own windows. The paper's headline
@@ -42,10 +44,10 @@ from typing import Any
 
 import numpy as np
 
-from navbench import metrics
 from navbench.errors import ConfigError
-from navbench.matrix import STRATEGY_SWEEP_ROOTS
-from navbench.store import list_cells, open_cell, read_manifest, read_runs
+from navbench.study import metrics
+from navbench.study.matrix import STRATEGY_SWEEP_ROOTS
+from navbench.study.store import list_cells, open_cell, read_manifest, read_runs
 
 #: Relative difference from the paper above which a number is flagged "differs" (issue 6).
 DIFFERS_THRESHOLD = 0.30
@@ -53,25 +55,6 @@ DIFFERS_THRESHOLD = 0.30
 DEFAULT_BASELINE = "unaided"
 #: Confidence of every interval and chi-square band in the report.
 PROBABILITY = 0.95
-#: Aiding-source id of the embedded vehicle dynamics (its ``level`` parameter picks the paper's numbers).
-VD_SOURCE = "vehicle_dynamics"
-#: Aiding-source ids of the paper's filters: ``unaided`` is the first two, the VD filters add :data:`VD_SOURCE`.
-PAPER_SOURCES = ("usbl_tight", "magnetometer")
-#: VD parameters that make a strategy something other than the paper's filter: the current state (its §VI future
-#: work) when true, a settling phase (navbench's) when > 0, the update without the cross-covariance M of Remark 1
-#: when ``cross_covariance`` is false.
-BEYOND_PAPER_VD_PARAMS = ("estimate_current", "settle_s", "cross_covariance")
-#: Strapdown parameters that make the INS something other than the paper's (diagnostics: docs/decisions.md).
-BEYOND_PAPER_INS_PARAMS = ("second_order", "linearize_at")
-#: The strategy-sweep parameter of the VD perturbation level (an int level 0–3 or a float relative 1σ).
-VD_LEVEL_PARAM = f"aiding.{VD_SOURCE}.level"
-#: Relative 1σ of the VD model's hydrodynamic coefficients at the paper's levels (§V-B: 3 %, 10 %, 30 %; level 0 is
-#: the nominal model). A float level equal to one of these is that level (the same draws, the same numbers).
-LEVEL_SIGMA: Mapping[int, float] = {0: 0.0, 1: 0.03, 2: 0.10, 3: 0.30}
-#: The levels the paper reports (its headline claims are keyed by these).
-PAPER_LEVELS = (1, 2, 3)
-
-
 @dataclass(frozen=True)
 class PaperClaim:
     """One number (or statement) of the paper: value per VD level (None: the baseline), the sentence, where."""
@@ -81,37 +64,62 @@ class PaperClaim:
     where: str
 
 
-#: The paper's headline results (Morgado et al. 2014, §V-C "Results Discussion" and §VI "Conclusion").
-PAPER_CLAIMS: Mapping[str, PaperClaim] = {
-    "position RMS ratio unaided/VD": PaperClaim(
-        {1: 2.5, 2: 2.5, 3: 1.5},
-        "position estimation error is 2.5 times lower than in the VD unaided case (3 % and 10 %); around 1.5 "
-        "times lower (30 %)", "§VI"),
-    "roll RMS ratio unaided/VD": PaperClaim({1: 5.0, 2: 5.0, 3: 5.0}, "around 5 times smaller in yaw and roll",
-                                            "§V-C, Fig. 6"),
-    "pitch RMS ratio unaided/VD": PaperClaim({1: 2.0, 2: 2.0, 3: 2.0}, "a twofold reduction is obtained in pitch",
-                                             "§V-C, Fig. 6"),
-    "yaw RMS ratio unaided/VD": PaperClaim({1: 5.0, 2: 5.0, 3: 5.0}, "around 5 times smaller in yaw and roll",
-                                           "§V-C, Fig. 6"),
-    "yaw RMS": PaperClaim({1: 0.04, 2: 0.04, 3: 0.04}, "accuracies in the order of 0.04 deg (VD aiding)",
-                          "§V-C, Fig. 6"),
-    "roll/pitch RMS ratio": PaperClaim({None: 25.0}, "the VD unaided pitch error is approximately 25 times lower "
-                                                     "than in roll", "§V-C, Fig. 6"),
-    "outage 1 horizontal drift": PaperClaim(
-        {}, "no number; levels 1–2: no noticeable drift, level 3: 9 times lower than unaided", "§V-C, Fig. 4"),
-    "outage 1 drift ratio unaided/VD": PaperClaim(
-        {3: 9.0}, "only noticeable drift for Level 3, nonetheless 9 times smaller than the VD unaided case "
-                  "(levels 1–2: no noticeable drift, no ratio given)", "§V-C, §VI"),
-    "outage 2 y drift": PaperClaim(
-        {None: 17.62, 1: 2.0, 2: 2.0, 3: 2.0}, "all three perturbed models exhibit a similar drift in y position of "
-                                               "approximately 2 m … the 17.62 m drift of the VD unaided filter",
-        "§V-C, Fig. 4"),
-    "outage 2 y drift ratio unaided/VD": PaperClaim(
-        {1: 9.0, 2: 9.0, 3: 9.0}, "position error drift … in line with the integration of the underwater current "
-                                  "but still nine times less than in the VD unaided case", "§VI"),
-    "diverged runs": PaperClaim({None: 0.0, 1: 0.0, 2: 0.0, 3: 0.0},
-                                "the filter did not diverge in any of the Monte Carlo runs (300 per filter)", "§V-C"),
-}
+class NoReference:
+    """The reference study of a store no registered study applies to: no claims, no levels, no reference filter
+    (the report then has no paper comparison, every other table and figure is there)."""
+
+    id = ""
+    title = ""
+    claims: Mapping[str, PaperClaim] = {}
+    levels: tuple[int, ...] = ()
+    level_param = ""
+    level_sigmas: Mapping[int, float] = {}
+    note = ""
+
+    def applies(self, config: Mapping[str, Any]) -> bool:
+        return False
+
+    def strategy_level(self, strategy_config: Mapping[str, Any]) -> int | float | None:
+        return None
+
+    def is_reference_filter(self, strategy_config: Mapping[str, Any]) -> bool:
+        return False
+
+    def paper_level(self, level: int | float | None) -> int | None:
+        return None
+
+    def level_sigma(self, level: int | float) -> float:
+        return float("nan")
+
+    def level_axis_title(self) -> str:
+        return ""
+
+    def explanations(self, report: Report) -> list[str]:
+        return []
+
+
+NO_REFERENCE = NoReference()
+
+
+def select_reference(config: Mapping[str, Any], registry=None):
+    """The reference study (a :class:`navbench.protocols.ReportSection` that a plugin registered with
+    ``registry.add_report_section``) whose ``applies(config)`` holds for a store's manifest ``config``, else
+    :data:`NO_REFERENCE`. Two that both apply are an error (which one the numbers are compared with would be a
+    guess)."""
+    if registry is None:
+        from navbench.plugins import load_registry
+
+        registry = load_registry()
+    applying = []
+    for component in registry:
+        if component.kind == "report_section":
+            section = registry.create("report_section", component.id)
+            if section.applies(config):
+                applying.append(section)
+    if len(applying) > 1:
+        raise ConfigError(f"report sections {', '.join(s.id for s in applying)} all apply to this store; block one "
+                          "(NAVBENCH_BLOCK_PLUGINS) to choose the study it is compared with")
+    return applying[0] if applying else NO_REFERENCE
 
 
 # -- one cell, reduced over runs -------------------------------------------------------------------------------------
@@ -142,7 +150,10 @@ class CellSummary:
     gated: dict[str, int]
     per_run: Any  # pandas.DataFrame
     consistency: dict[str, dict[str, float]] = field(default_factory=dict)
-    paper_filter: bool = True  #: one of the paper's filters (:func:`is_paper_filter`): only these get paper numbers
+    #: one of the reference study's filters (``ReportSection.is_reference_filter``): only these get its numbers
+    paper_filter: bool = True
+    #: the reference study's level this cell's VD model corresponds to (``ReportSection.paper_level``), None if none
+    paper_level: int | None = None
 
     @property
     def n_used(self) -> int:
@@ -152,75 +163,13 @@ class CellSummary:
     def label(self) -> str:
         return self.id
 
-    @property
-    def paper_level(self) -> int | None:
-        """The paper's level (0–3) this cell's VD model corresponds to (:func:`paper_level`), None if none."""
-        return paper_level(self.level)
-
-
-def strategy_level(strategy_config: Mapping[str, Any]) -> int | float | None:
-    """The VD perturbation level of a strategy (its ``vehicle_dynamics`` aiding's ``level``: an int level or a float
-    relative 1σ, as configured), or None."""
-    for aiding in strategy_config.get("aiding", []):
-        if aiding.get("id") == VD_SOURCE:
-            level = aiding.get("level")
-            if level is None or isinstance(level, bool):
-                return None
-            return int(level) if isinstance(level, numbers.Integral) else float(level)
-    return None
-
-
-def is_paper_filter(strategy_config: Mapping[str, Any]) -> bool:
-    """Whether a strategy is one of the paper's filters: exactly the sources of :data:`PAPER_SOURCES` (the unaided
-    filter), or those plus :data:`VD_SOURCE` without a beyond-the-paper option, on the ``strapdown`` propagator.
-    Tuning parameters do not matter; a different or an extra source (a loosely-coupled USBL, a depth gauge), a
-    departure of :data:`BEYOND_PAPER_VD_PARAMS` or an INS diagnostic (:data:`BEYOND_PAPER_INS_PARAMS`) does.
-    Only such cells are given the paper's numbers."""
-    aiding = strategy_config.get("aiding", [])
-    ids = [entry.get("id") for entry in aiding]
-    if sorted(ids) not in (sorted(PAPER_SOURCES), sorted((*PAPER_SOURCES, VD_SOURCE))):
-        return False
-    propagator = strategy_config.get("propagator", {})
-    if propagator.get("id", "strapdown") != "strapdown":
-        return False
-    if propagator.get("second_order") or propagator.get("linearize_at", "estimate") != "estimate":
-        return False
-    for entry in aiding:
-        if entry.get("id") != VD_SOURCE:
-            continue
-        if entry.get("estimate_current") or (entry.get("settle_s") or 0) > 0:
-            return False
-        if entry.get("cross_covariance", True) is False:
-            return False
-    return True
-
-
-def paper_level(level: int | float | None) -> int | None:
-    """The paper's level (0–3) of a VD ``level``: an int level itself, a float relative 1σ equal to a level's σ
-    (:data:`LEVEL_SIGMA`: 0.03 is level 1) that level; None for any other σ (the paper has no number for it)."""
-    if level is None or isinstance(level, bool):
-        return None
-    if isinstance(level, numbers.Integral):
-        return int(level)
-    for k, sigma in LEVEL_SIGMA.items():
-        if math.isclose(float(level), sigma, rel_tol=1e-9, abs_tol=1e-12):
-            return k
-    return None
-
-
-def level_sigma(level: int | float) -> float:
-    """The relative 1σ of a VD ``level`` (an int level through :data:`LEVEL_SIGMA`, a float is the σ itself)."""
-    if isinstance(level, numbers.Integral) and not isinstance(level, bool):
-        return LEVEL_SIGMA.get(int(level), float("nan"))
-    return float(level)
-
 
 def window_drifts(pos_err: np.ndarray, time_s: np.ndarray, outages_s: Sequence[Sequence[float]],
                   named: Mapping[str, Sequence[float]] | None = None):
     """Per-run drift over each outage window i (1-based): a DataFrame with, per window,
 
     ``drift_ne_outage<i>_m`` = |Δδp_NE| (horizontal drift vector's length) and ``drift_e_outage<i>_m`` = |Δδp_E|
-    (the paper's "drift in y"), Δ = change over the window (:func:`navbench.metrics.window_change`). (N, T, 3) → N rows.
+    (the paper's "drift in y"), Δ = change over the window (``metrics.window_change``). (N, T, 3) → N rows.
     ``named``: more windows ``key → [t0, t1]`` (s), giving ``drift_ne_<key>_m`` and ``drift_e_<key>_m`` (a window with
     t0 = t1 gives exactly 0: a zero-length outage has no drift).
     """
@@ -239,13 +188,14 @@ def window_drifts(pos_err: np.ndarray, time_s: np.ndarray, outages_s: Sequence[S
 def summarize_cell(ds, settle_s: float, outages_s: Sequence[Sequence[float]],
                    probability: float = PROBABILITY,
                    named_windows: Mapping[str, Sequence[float]] | None = None,
-                   phases: Mapping[str, Sequence[float]] | None = None) -> CellSummary:
-    """Reduce one cell dataset (``navbench.store.open_cell``) to a :class:`CellSummary`.
+                   phases: Mapping[str, Sequence[float]] | None = None, reference=NO_REFERENCE) -> CellSummary:
+    """Reduce one cell dataset (``navbench.study.store.open_cell``) to a :class:`CellSummary`.
 
     outages_s: the cell's own USBL outages ``[[t0, t1], ...]`` (s; :func:`cell_outages`), over which the per-run
     drifts are taken · named_windows: more drift windows (see :func:`window_drifts`), e.g. a swept outage ·
-    phases: the mission phases ``name → (t0, t1)`` (:func:`navbench.metrics.scenario_windows`) over which the
-    run-count-free consistency figures are taken too.
+    phases: the mission phases ``name → (t0, t1)`` (:func:`navbench.study.metrics.scenario_windows`) over which the
+    run-count-free consistency figures are taken too · reference: the study the cell is compared with
+    (:func:`select_reference`), which says whether the cell is one of its filters and at which of its levels.
     """
     time_s = ds["time"].values
     diverged = ds["diverged"].values.astype(bool)
@@ -299,29 +249,23 @@ def summarize_cell(ds, settle_s: float, outages_s: Sequence[Sequence[float]],
     per_run = window_drifts(ds["pos_err"].values, time_s, outages_s, named_windows)
     per_run.insert(0, "run", ds["run"].values)
     config = json.loads(ds.attrs.get("strategy_config", "{}") or "{}")
+    level = reference.strategy_level(config)
     return CellSummary(
-        id=str(ds.attrs.get("cell", "")), strategy=str(ds.attrs.get("strategy", "")), level=strategy_level(config),
+        id=str(ds.attrs.get("cell", "")), strategy=str(ds.attrs.get("strategy", "")), level=level,
         is_vd="vd_vel_err" in ds, n_runs=int(diverged.size), n_diverged=int(diverged.sum()), time_s=time_s,
         rms=rms, nees=nees, nees_dof=nees_dof, nees_band=(float(nees_band[0]), float(nees_band[1])), nis=nis,
-        nis_dof=nis_dof, gated=gated, per_run=per_run, consistency=consistency, paper_filter=is_paper_filter(config),
+        nis_dof=nis_dof, gated=gated, per_run=per_run, consistency=consistency,
+        paper_filter=reference.is_reference_filter(config), paper_level=reference.paper_level(level),
     )
 
 
 # -- tables ----------------------------------------------------------------------------------------------------------
 
-#: The sensor whose outages the drift metrics and the shading follow (the paper's USBL outages), when it is there.
-OUTAGE_SENSOR = "usbl"
-
-
 def _outages(scenario: Mapping[str, Any]) -> list[list[float]]:
-    """The outage windows ``[[t0, t1], ...]`` (s) of a resolved scenario: the USBL's (:data:`OUTAGE_SENSOR`), else
-    those of the first sensor that has any (a scenario without a USBL)."""
-    sensors = scenario.get("sensors", {})
-    candidates = [sensors[OUTAGE_SENSOR]] if OUTAGE_SENSOR in sensors else list(sensors.values())
-    for params in candidates:
-        if params.get("outages_s"):
-            return [list(map(float, w)) for w in params["outages_s"]]
-    return []
+    """The outage windows ``[[t0, t1], ...]`` (s) of a resolved scenario (``scenario.outage_windows``)."""
+    from navbench.simulation.scenario import outage_windows
+
+    return outage_windows(scenario)
 
 
 def _windows(config: Mapping[str, Any]) -> dict[str, Any]:
@@ -375,12 +319,13 @@ def _strategy_param(strategy: Mapping[str, Any], param: str) -> Any:
     return None
 
 
-def in_paper_configuration(config: Mapping[str, Any], cell_entry: Mapping[str, Any]) -> bool:
+def in_paper_configuration(config: Mapping[str, Any], cell_entry: Mapping[str, Any], reference=NO_REFERENCE) -> bool:
     """Whether a cell is at the paper's configuration, so that the paper's numbers apply to it.
 
     A cell no sweep applies to is. A scenario sweep must take the base scenario's value (the matrix file's own
-    tables are the paper's scenario); the VD level sweep a value that is one of the paper's levels 1–3 (an int, or
-    its relative σ, :func:`paper_level`); any other strategy sweep the strategy's own (un-swept) value.
+    tables are the paper's scenario); the reference study's level sweep (``reference.level_param``) a value that is
+    one of its levels (an int, or its relative σ, ``reference.paper_level``); any other strategy sweep the
+    strategy's own (un-swept) value.
     """
     params = cell_entry.get("params", {})
     strategy = config.get("strategies", {}).get(cell_entry.get("strategy"), {})
@@ -388,8 +333,8 @@ def in_paper_configuration(config: Mapping[str, Any], cell_entry: Mapping[str, A
         if sweep["name"] not in params:
             continue
         value, param = params[sweep["name"]], sweep["param"]
-        if param == VD_LEVEL_PARAM:
-            if paper_level(value) not in PAPER_LEVELS:
+        if reference.level_param and param == reference.level_param:
+            if reference.paper_level(value) not in reference.levels:
                 return False
         elif param.split(".", 1)[0] in STRATEGY_SWEEP_ROOTS:
             if value != _strategy_param(strategy, param):
@@ -472,8 +417,9 @@ def _as_number(text: str) -> float | None:
     return value if math.isfinite(value) else None
 
 
-def sweep_axes(config: Mapping[str, Any]) -> list[SweepAxis]:
-    """One :class:`SweepAxis` per sweep of the manifest's ``config`` (in file order)."""
+def sweep_axes(config: Mapping[str, Any], reference=NO_REFERENCE) -> list[SweepAxis]:
+    """One :class:`SweepAxis` per sweep of the manifest's ``config`` (in file order); the reference study's level
+    sweep is drawn against each level's relative σ, its levels marked."""
     axes = []
     for sweep in config.get("sweeps", []):
         param, name = sweep["param"], sweep["name"]
@@ -481,12 +427,13 @@ def sweep_axes(config: Mapping[str, Any]) -> list[SweepAxis]:
         windows: tuple[tuple[float, float], ...] = ()
         marks: list[tuple[float, str]] = []
         is_number = all(isinstance(v, numbers.Real) and not isinstance(v, bool) for v in values)
-        if param == VD_LEVEL_PARAM and is_number:
+        if reference.level_param and param == reference.level_param and is_number:
             # One axis for int levels and float σ alike: an int level sits at its σ (level 1 at 0.03).
-            x = tuple(level_sigma(v) for v in values)
+            x = tuple(reference.level_sigma(v) for v in values)
             numeric = all(math.isfinite(v) for v in x)
-            title = "relative 1σ of the VD model's hydrodynamic coefficients (1)"
-            marks = [(LEVEL_SIGMA[k], f"level {k}") for k in PAPER_LEVELS if min(x) <= LEVEL_SIGMA[k] <= max(x)]
+            title = reference.level_axis_title()
+            sigmas = reference.level_sigmas
+            marks = [(sigmas[k], f"level {k}") for k in reference.levels if min(x) <= sigmas[k] <= max(x)]
         elif is_number:
             x, numeric, title = tuple(float(v) for v in values), True, f"{name} ({param})"
         elif param.endswith("outages_s") and (found := swept_outage_windows(values)) is not None:
@@ -536,7 +483,7 @@ def mean_interval(values: np.ndarray, probability: float = PROBABILITY) -> tuple
 
 
 def _paired(a: np.ndarray, b: np.ndarray) -> tuple[float, float, float]:
-    """:func:`navbench.metrics.paired_difference`, NaN where no run has both values (e.g. a missing outage)."""
+    """:func:`navbench.study.metrics.paired_difference`, NaN where no run has both values (e.g. a missing outage)."""
     ok = np.isfinite(np.asarray(a, dtype=float)) & np.isfinite(np.asarray(b, dtype=float))
     if not ok.any():
         return float("nan"), float("nan"), float("nan")
@@ -650,14 +597,16 @@ def baseline_strategies(summaries: Mapping[str, CellSummary], baseline: str = DE
 
 
 def headline_table(runs, summaries: Mapping[str, CellSummary], cells: Mapping[str, Mapping[str, Any]],
-                   baseline: str = DEFAULT_BASELINE, baselines: Sequence[str] | None = None):
+                   baseline: str = DEFAULT_BASELINE, baselines: Sequence[str] | None = None,
+                   claims: Mapping[str, PaperClaim] | None = None):
     """The paper's headline numbers next to navbench's, one row per (metric, cell, baseline). → pandas.DataFrame.
 
     runs: ``runs.parquet`` joined with the drift columns of :func:`window_drifts` (one row per cell and run).
     baselines: the strategies the ratios are taken against (default :func:`baseline_strategies`); each gets the
     paper's "VD unaided" numbers. Columns: metric, strategy, navbench, paper (NaN where the paper gives no number),
     unit, ci_low, ci_high (95 %, paired bootstrap over runs for ratios), vs_paper (navbench/paper − 1), differs,
-    paper_says, paper_where, cell, baseline, runs.
+    paper_says, paper_where, cell, baseline, runs. claims: the reference study's (``ReportSection.claims``; none:
+    every paper column empty).
     """
     import pandas as pd
 
@@ -666,7 +615,7 @@ def headline_table(runs, summaries: Mapping[str, CellSummary], cells: Mapping[st
 
     def add(metric: str, cell: CellSummary, value: float, unit: str, ci=(np.nan, np.nan), base: str | None = None,
             n: int | None = None, claim_key: str | None = None):
-        claim = PAPER_CLAIMS.get(claim_key or metric)
+        claim = (claims or {}).get(claim_key or metric)
         is_base = cell.strategy in baselines
         key = None if is_base else cell.paper_level
         paper = float(claim.values.get(key, np.nan)) if claim else np.nan
@@ -775,7 +724,7 @@ def level_table(runs, summaries: Mapping[str, CellSummary], cells: Mapping[str, 
 
     The paper: levels 1–2 give 2.5x, level 3 1.5x (§VI), so level 3 should be worse than level 1. Columns as
     :func:`paired_table` (``baseline`` is the level-1 cell), over the position and yaw RMS of the whole mission and of
-    each window in ``windows`` (phase names of :func:`navbench.metrics.scenario_windows`). Empty without a level-1
+    each window in ``windows`` (phase names of :func:`navbench.study.metrics.scenario_windows`). Empty without a level-1
     cell.
     """
     import pandas as pd
@@ -806,9 +755,9 @@ def window_table(runs, summaries: Mapping[str, CellSummary], cells: Mapping[str,
                  baselines: Sequence[str], windows: Mapping[str, Sequence[float]]):
     """Where a strategy helps: RMS ratio baseline/cell per window of the mission, on identical draws. → DataFrame.
 
-    windows: ``name → (t0, t1)`` (s), :func:`navbench.metrics.scenario_windows` (the per-window columns of
+    windows: ``name → (t0, t1)`` (s), :func:`navbench.study.metrics.scenario_windows` (the per-window columns of
     ``runs.parquet``). One row per (cell, baseline, window, metric): the pooled RMS of both, their ratio and its
-    95 % paired bootstrap interval (:func:`navbench.metrics.paired_rms_ratio`); runs diverged in either cell left out.
+    95 % paired bootstrap interval (:func:`~navbench.study.metrics.paired_rms_ratio`); runs diverged in either cell out.
     """
     import pandas as pd
 
@@ -993,6 +942,8 @@ class Report:
     baselines: list[str] = field(default_factory=list)  #: every strategy the ratios are taken against
     windows: Any = None  #: :func:`window_table` (per-window ratios; empty without scenario phases)
     levels: Any = None  #: :func:`level_table` (levels 2, 3 minus level 1 on the same draws)
+    #: the reference study the store is compared with (:func:`select_reference`; :data:`NO_REFERENCE`: none)
+    reference: Any = NO_REFERENCE
 
     @property
     def n_differs(self) -> int:
@@ -1048,7 +999,7 @@ def build_report(results_dir: str | Path, out_dir: str | Path | None = None, *, 
     """
     import pandas as pd
 
-    from navbench import report_figures as rf
+    from navbench.report import figures as rf
 
     results_dir = Path(results_dir)
     manifest = read_manifest(results_dir)
@@ -1068,7 +1019,8 @@ def build_report(results_dir: str | Path, out_dir: str | Path | None = None, *, 
     config = manifest["config"]
     settle_s = float(config["matrix"].get("settle_s", 30.0))
     windows = _windows(config)
-    axes = sweep_axes(config)
+    reference = select_reference(config, registry)
+    axes = sweep_axes(config, reference)
 
     summaries: dict[str, CellSummary] = {}
     for cid in complete:
@@ -1077,7 +1029,8 @@ def build_report(results_dir: str | Path, out_dir: str | Path | None = None, *, 
         # Each cell's own outages (an outage sweep changes them), plus the swept outage of each outage sweep.
         named = {a.drift_key: a.cell_window(entry) for a in axes if a.cell_window(entry) is not None}
         summaries[cid] = summarize_cell(ds, settle_s, cell_outages(config, entry), named_windows=named,
-                                        phases=metrics.scenario_windows(cell_scenario(config, entry), settle_s))
+                                        phases=metrics.scenario_windows(cell_scenario(config, entry), settle_s),
+                                        reference=reference)
         del ds  # one cell's dataset in memory at a time
     if not any(c.strategy == baseline for c in summaries.values()):
         notes.append(f"No complete {baseline!r} cell: no ratios or paired comparisons against it.")
@@ -1088,13 +1041,14 @@ def build_report(results_dir: str | Path, out_dir: str | Path | None = None, *, 
     runs = runs.merge(drifts, on=["cell", "run"], how="left")
 
     # The paper's numbers apply only to the cells at its configuration (all of them without sweeps).
-    paper_cells = {cid: s for cid, s in summaries.items() if in_paper_configuration(config, manifest["cells"][cid])}
+    paper_cells = {cid: s for cid, s in summaries.items()
+                   if in_paper_configuration(config, manifest["cells"][cid], reference)}
     if axes:
         notes.append(f"The matrix has {len(axes)} sweep(s): the paper comparison and Figs. 4–9 show only the "
                      f"{len(paper_cells)} cell(s) at the paper's configuration ({', '.join(paper_cells) or 'none'}); "
                      "the Sweeps section shows every cell against its swept value.")
     baselines = baseline_strategies(paper_cells or summaries, baseline)
-    headline = headline_table(runs, paper_cells, manifest["cells"], baseline, baselines)
+    headline = headline_table(runs, paper_cells, manifest["cells"], baseline, baselines, reference.claims)
     paired = paired_table(runs, summaries, manifest["cells"], baseline)
     phase_windows = metrics.scenario_windows(config["scenario"], settle_s)
     by_window = window_table(runs, paper_cells or summaries, manifest["cells"], baselines, phase_windows)
@@ -1160,7 +1114,7 @@ def build_report(results_dir: str | Path, out_dir: str | Path | None = None, *, 
     (out / "provenance.json").write_text(json.dumps(prov, indent=1, default=str) + "\n")
     files.append(out / "provenance.json")
     report = Report(out, files, figures, headline, paired, cells, consistency, cost, sessions, prov, notes,
-                    baseline_cell, sweep, axes, list(paper_cells), baseline, baselines, by_window, levels)
+                    baseline_cell, sweep, axes, list(paper_cells), baseline, baselines, by_window, levels, reference)
     (out / "summary.md").write_text(render_markdown(report, manifest, windows, settle_s))
     (out / "index.html").write_text(render_html(report, manifest, windows, settle_s))
     files += [out / "summary.md", out / "index.html"]
@@ -1176,10 +1130,11 @@ def _short(column: str) -> str:
 
 def _mission_figure(config: Mapping[str, Any], source: str, path: Path, registry) -> Path:
     """Fig. 3 of the matrix's base scenario, exactly as ``navbench scenario show --plot`` draws it."""
-    from navbench.commands.scenario import plot_summarized_mission, summarize
     from navbench.config import content_hash
-    from navbench.pipeline import get_truth
-    from navbench.scenario import Scenario
+    from navbench.report.plotting import plot_summarized_mission
+    from navbench.simulation.pipeline import get_truth
+    from navbench.simulation.scenario import Scenario
+    from navbench.simulation.summary import summarize
 
     if registry is None:
         from navbench.plugins import load_registry
@@ -1335,7 +1290,7 @@ def _window_rows(table) -> list[list[str]]:
              str(r["runs"])] for r in table.to_dict("records")]
 
 
-WINDOW_INTRO = ("The same ratios over the scenario's phases (navbench.metrics.scenario_windows): before the water "
+WINDOW_INTRO = ("The same ratios over the scenario's phases (metrics.scenario_windows): before the water "
                 "current, where the VD model is right up to its parameter errors, and from the current's onset to the "
                 "end, where the model, which knows no current, pulls the filter. Pooled RMS over the window's samples "
                 "and the runs, ratio with its 95 % paired bootstrap interval; windows.csv has every row.")
@@ -1457,78 +1412,14 @@ def _title(manifest: Mapping[str, Any]) -> tuple[str, str]:
 
 
 def _summary_sentence(report: Report) -> str:
+    if not report.reference.claims:
+        return "No reference study applies to this store (no report section of a plugin does): no paper numbers."
     c = report.counts()
     against = " and ".join(f"'{b}'" for b in report.baselines) or f"'{report.baseline}'"
     return (f"Of the {c['numeric']} numeric results the paper states (ratios against {against}), {c['numeric_agree']} "
             f"are within 30 % of navbench's and {c['numeric_differ']} differ by more (flagged 'differs' below). "
             f"Apart from those, {c['checks_hold']} of the {c['checks']} divergence checks hold (the paper: no run "
-            "diverged). The docs (docs/report.md, docs/results-morgado2014.md) discuss why navbench can differ: the "
-            "INFANTE surrogate model, the baseline's calibration, the filter's model-error noise and the metric "
-            "definitions.")
-
-
-def _headline_value(report: Report, metric: str, cell: str) -> float:
-    rows = report.headline[(report.headline["metric"] == metric) & (report.headline["cell"] == cell)]
-    return float(rows["navbench"].iloc[0]) if len(rows) else float("nan")
-
-
-def _span(values: Sequence[float]) -> str:
-    """``"a–b"`` of the smallest and largest value (3 significant digits), one value if they print the same."""
-    low, high = f"{min(values):.3g}", f"{max(values):.3g}"
-    return low if low == high else f"{low}–{high}"
-
-
-def explanations(report: Report) -> list[str]:
-    """Plain sentences on why the flagged numbers differ, with this report's own figures.
-
-    Each one appears only when its comparison is in the table; the analysis behind them is in
-    ``docs/results-morgado2014.md``.
-    """
-    out = []
-    h = report.headline
-    if not len(h):
-        return out
-    drifts = {}
-    for strategy in report.baselines:
-        rows = h[(h["metric"] == "outage 2 y drift") & (h["strategy"] == strategy)]
-        if len(rows):
-            drifts[strategy] = float(rows["navbench"].iloc[0])
-    if drifts:
-        said = "; ".join(f"'{b}' {v:.4g} m" for b, v in drifts.items())
-        out.append(
-            f"The baseline's second-outage y drift sets the scale of every ratio: {said}, where the paper reports "
-            "17.62 m. 'unaided' is matched to the simulated sensors; a baseline named '-calibrated' makes one "
-            "declared choice the paper leaves open, calibrated on that one number (docs/decisions.md, 'Calibrated "
-            "baseline'), and every other number against it is a prediction.")
-    # The paper's VD filters only (cells the headline gives paper numbers): not a loosely-coupled or other variant.
-    with_paper = h[np.isfinite(h["paper"].astype(float))]
-    vd_cells = [c for c in with_paper["cell"].unique()
-                if not with_paper[with_paper["cell"] == c]["strategy"].isin(report.baselines).any()]
-    yaw = [v for v in (_headline_value(report, "yaw RMS", c) for c in vd_cells) if np.isfinite(v)]
-    if yaw:
-        out.append(
-            f"The VD filters' yaw RMS is {_span(yaw)} deg, against the paper's ≈ 0.04 deg. The one-change experiments "
-            "behind the difference (the initial errors, the VD model-error noise) are in docs/results-morgado2014.md.")
-    win = report.windows
-    if win is not None and len(win):
-        pos = win[(win["metric"] == "position RMS") & win["cell"].isin(vd_cells)]
-        spans = [f"{_span(part['ratio'].tolist())} over '{window}' ([{part['t0_s'].iloc[0]:g}, "
-                 f"{part['t1_s'].iloc[0]:g}] s)" for window, part in pos.groupby("window", sort=False)]
-        if spans:
-            out.append(
-                f"The baseline/VD position RMS ratio is {' and '.join(spans)}, over every baseline and level (the "
-                "table 'Where the VD helps'). The embedded model knows no current (paper §V-B), so the ratio falls "
-                "once the current acts.")
-    vd_drift = [v for v in (_headline_value(report, "outage 2 y drift", c) for c in vd_cells) if np.isfinite(v)]
-    if vd_drift:
-        out.append(
-            f"Where the physics is the same, navbench agrees. With the current acting over the second outage, "
-            f"every VD filter drifts ≈ current × 20 s: {_span(vd_drift)} m, against the "
-            "paper's ≈ 2 m.")
-    out.append("The vehicle is a surrogate of INFANTE (NPS AUV II hydrodynamics on INFANTE's rigid body), and the "
-               "mission is a reconstruction of Fig. 3. The one-transponder geometry, which decides how observable "
-               "the position is, therefore differs from the paper's too.")
-    return out
+            f"diverged). {report.reference.note}").rstrip()
 
 
 def _interval_text(mean: float, lo: float, hi: float) -> str:
@@ -1610,9 +1501,9 @@ def render_html(report: Report, manifest: Mapping[str, Any], windows: Mapping[st
     generated = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
     parts = [f"<!doctype html><html lang=\"en\"><head><meta charset=\"utf-8\"><title>{_esc(title)}</title>"
              f"<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\"><style>{_CSS}</style>"
-             f"</head><body><h1>{_esc(title)}</h1><p class=\"muted\">{_esc(subtitle)}. Reproduces Morgado, "
-             f"Oliveira, Silvestre, Vasconcelos, “Embedded Vehicle Dynamics Aiding for USBL/INS Underwater "
-             f"Navigation System”, IEEE TCST 2014. Generated {generated} by navbench "
+             f"</head><body><h1>{_esc(title)}</h1><p class=\"muted\">{_esc(subtitle)}. "
+             + (f"Compared with {_esc(report.reference.title)}. " if report.reference.title else "")
+             + f"Generated {generated} by navbench "
              f"{_esc(manifest.get('navbench_version'))}.</p>",
              "<nav><a href=\"#headline\">Paper vs navbench</a><a href=\"#figures\">Figures</a>"
              + ("<a href=\"#sweeps\">Sweeps</a>" if report.sweep_axes else "") + "<a href=\"#cells\">"
@@ -1637,7 +1528,7 @@ def render_html(report: Report, manifest: Mapping[str, Any], windows: Mapping[st
     parts.append("<p class=\"small muted\">Ratios are baseline ÷ VD cell on the same runs (larger: VD better). "
                  "Drifts are RMS over runs of the per-run drift over the outage. Definitions at the end.</p>")
     parts.append("<h3 id=\"why\">Why navbench differs from the paper where it does</h3><ul>"
-                 + "".join(f"<li>{_esc(s)}</li>" for s in explanations(report)) + "</ul>")
+                 + "".join(f"<li>{_esc(s)}</li>" for s in report.reference.explanations(report)) + "</ul>")
 
     window_rows = _window_rows(report.windows)
     if window_rows:
@@ -1729,7 +1620,7 @@ def render_markdown(report: Report, manifest: Mapping[str, Any], windows: Mappin
     lines += [_md_table(("metric", "cell", "vs baseline", "navbench", "95 % interval", "unit", "paper", "vs paper",
                          "the paper says"), rows), ""]
     lines += ["### Why navbench differs from the paper where it does", ""]
-    lines += [f"- {s}" for s in explanations(report)] + [""]
+    lines += [f"- {s}" for s in report.reference.explanations(report)] + [""]
     window_rows = _window_rows(report.windows)
     if window_rows:
         lines += ["## Where the VD helps: ratios per mission phase", "", WINDOW_INTRO, "",
@@ -1770,8 +1661,8 @@ def render_markdown(report: Report, manifest: Mapping[str, Any], windows: Mappin
 
 
 __all__ = [
-    "DEFAULT_BASELINE", "DIFFERS_THRESHOLD", "PAPER_CLAIMS", "PROBABILITY", "CellSummary", "PaperClaim", "Report",
-    "build_report", "cells_table", "consistency_table", "cost_tables", "differs", "embed_png", "fmt",
+    "DEFAULT_BASELINE", "DIFFERS_THRESHOLD", "NO_REFERENCE", "PROBABILITY", "CellSummary", "NoReference", "PaperClaim",
+    "Report", "build_report", "cells_table", "consistency_table", "cost_tables", "differs", "embed_png", "fmt",
     "headline_table", "match_baseline", "paired_table", "provenance", "relative_difference", "render_html",
-    "render_markdown", "strategy_level", "summarize_cell", "window_drifts",
+    "render_markdown", "select_reference", "summarize_cell", "window_drifts",
 ]

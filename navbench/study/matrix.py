@@ -42,8 +42,8 @@ from typing import Any
 
 from navbench.config import Field, check_factory_table, check_table, check_value, content_hash, load_toml
 from navbench.errors import ConfigError, NavbenchError
-from navbench.scenario import Scenario, resolve_scenario
-from navbench.strategy import ComponentSpec, Strategy, resolve_strategy
+from navbench.simulation.scenario import Scenario, outage_windows, resolve_scenario, scenario_file
+from navbench.simulation.strategy import ComponentSpec, Strategy, resolve_strategy
 
 MATRIX_FIELDS = {
     "strategies": Field(list, None),
@@ -93,7 +93,7 @@ class Cell:
 
     @property
     def outages_s(self) -> list[list[float]]:
-        return self.scenario.data["sensors"].get("usbl", {}).get("outages_s", [])
+        return outage_windows(self.scenario.data)
 
 
 @dataclass(frozen=True)
@@ -315,7 +315,7 @@ def resolve_matrix(
             raise ConfigError(f"matrix.strategies[{i}] = {sid!r}: {exc}"
                               + ("" if "registered" in str(exc) else f"; known strategies: {', '.join(known)}")
                               ) from None
-    from navbench.navigation import record_every
+    from navbench.simulation.navigation import record_every
 
     record_every(base.data["scenario"]["filter_rate_hz"], table["output_rate_hz"], "matrix.output_rate_hz")
     sweeps = _check_sweeps(table["sweep"])
@@ -386,7 +386,7 @@ def resolve_matrix(
         seen[cell.id] = cell
     # Every cell's components built once for one run (no truth, nothing computed): a value a component refuses is
     # an error now, not when its cell starts after others were computed.
-    from navbench.navigation import check_composes
+    from navbench.simulation.navigation import check_composes
 
     for cell in cells:
         check_composes(cell.scenario, cell.strategy, registry, f"cell {cell.id!r}")
@@ -448,7 +448,9 @@ def available_memory_bytes() -> float | None:
 
 
 def load_matrix(path: str | Path, registry, **overrides: Any) -> MatrixPlan:
-    """Load, validate and expand a matrix file (see :func:`resolve_matrix` for ``overrides``)."""
+    """Load, validate and expand a matrix file, a path or a registered scenario's id
+    (:func:`navbench.simulation.scenario.scenario_file`; see :func:`resolve_matrix` for ``overrides``)."""
+    path = scenario_file(path, registry)
     return resolve_matrix(load_toml(path), registry, str(path), **overrides)
 
 

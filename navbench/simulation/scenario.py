@@ -1,14 +1,15 @@
 """The scenario: what is simulated (truth, sensors, initial errors), validated and resolved with defaults.
 
-A scenario file is TOML with these tables (``benchmarks/morgado2014.toml`` is the paper's)::
+A scenario file is TOML with these tables (the paper's is the named scenario ``morgado2014``, shipped by the
+``navbench_morgado2014`` plugin; :func:`scenario_file` finds a file by path or by name)::
 
     [scenario]            name, description, duration_s, imu_rate_hz, filter_rate_hz
-    [truth]               plant (component id), integrator_rate_hz
+    [truth]               plant (component id; default: the plugins' default plant), integrator_rate_hz
     [truth.mission]       the plant plugin's mission parameters (checked against its Mission factory)
     [truth.current]       speed_mps, from_deg, start_s, end_s   (horizontal, irrotational; "from" direction, NED)
     [initial_error]       pos_sd_m, vel_sd_mps, att_sd_deg      (paper Table III, 1σ per axis)
     [sensors.<id>]        one table per sensor component, keys = its factory's keyword parameters
-    [matrix]              optional: what ``navbench matrix`` runs (see :mod:`navbench.matrix`)
+    [matrix]              optional: what ``navbench matrix`` runs (see :mod:`navbench.study.matrix`)
 
 :func:`load_scenario` returns a :class:`Scenario` whose ``data`` is the fully resolved mapping (every default filled
 in), and whose ``key`` is its content hash: the truth cache and every per-run random stream are keyed by it.
@@ -41,7 +42,7 @@ SCENARIO_FIELDS = {
     "filter_rate_hz": Field(float, 50.0, minimum=0.1, maximum=10000.0),
 }
 TRUTH_FIELDS = {
-    "plant": Field(str, "infante"),
+    "plant": Field(str, ""),  # "": the registry's default plant (registered by a plugin, not named here)
     "integrator_rate_hz": Field(float, 100.0, minimum=100.0, maximum=100000.0),
     "mission": Field(dict, {}),
     "current": Field(dict, {}),
@@ -101,6 +102,8 @@ def resolve_scenario(raw: Mapping[str, Any], registry, source: str = "") -> Scen
         )
 
     truth = check_table("truth", raw.get("truth", {}), TRUTH_FIELDS)
+    if not truth["plant"] and registry is not None:
+        truth["plant"] = _default(registry, "plant", "truth.plant")
     plant = _component(registry, "plant", truth["plant"], "truth.plant") if registry is not None else None
     mission_type = getattr(plant.obj, "mission_type", None) if plant is not None else None
     if mission_type is None and plant is not None:
@@ -159,6 +162,39 @@ def _component(registry, kind: str, id: str, key: str):
                           f"{did_you_mean(id, known)}") from None
 
 
+def outage_windows(data: Mapping[str, Any]) -> list[list[float]]:
+    """The outage windows ``[[t0, t1], ...]`` (s) of a resolved scenario mapping: those its first sensor that
+    declares any (an ``outages_s`` parameter, defaults filled in) declares, in ``[sensors.*]`` order. The drift
+    metrics are taken over them and the figures shade them; which sensor it is, the core does not know."""
+    for params in data.get("sensors", {}).values():
+        if isinstance(params, Mapping) and params.get("outages_s"):
+            return [[float(t) for t in window] for window in params["outages_s"]]
+    return []
+
+
+def _default(registry, kind: str, key: str) -> str:
+    """The id a plugin registered as the default ``kind``, or a ConfigError asking for ``key``."""
+    try:
+        return registry.default(kind)
+    except ComponentError as exc:
+        raise ConfigError(f"{key}: not set, and {exc}") from None
+
+
+def scenario_file(name_or_path: str | Path, registry) -> Path:
+    """The scenario (or matrix) file a command names: a path, or the id of a scenario a plugin registered
+    (:meth:`navbench.registry.Registry.add_scenario`; ``navbench scenario list``). An existing path wins."""
+    path = Path(name_or_path)
+    name = str(name_or_path)
+    # A path (a folder part or a .toml suffix) is a file; only a bare word can be a registered scenario's id.
+    if path.exists() or registry is None or path.suffix == ".toml" or len(path.parts) > 1:
+        return path
+    if ("scenario", name) in {(c.kind, c.id) for c in registry}:
+        return Path(str(registry.get("scenario", name).obj))
+    known = registry.ids("scenario")
+    raise ConfigError(f"{name}: no such file, and no registered scenario {name!r}; registered scenarios: "
+                      f"{', '.join(known) or 'none'}{did_you_mean(name, known)}")
+
+
 def _check_sensor(path: str, factory, params: Mapping[str, Any], imu_rate_hz: float, filter_rate_hz: float) -> None:
     """Build the sensor once, so that its own range checks run now rather than after the truth is computed, and
     check that its sample rate divides the truth (IMU) grid and, for a sensor no faster than the filter, the filter
@@ -183,6 +219,8 @@ def _check_sensor(path: str, factory, params: Mapping[str, Any], imu_rate_hz: fl
 
 
 def load_scenario(path: str | Path, registry) -> tuple[Scenario, dict[str, Any]]:
-    """Load and validate a scenario file; returns the scenario and the raw mapping (for the matrix tables)."""
+    """Load and validate a scenario file (a path or a registered scenario's id, :func:`scenario_file`); returns the
+    scenario and the raw mapping (for the matrix tables)."""
+    path = scenario_file(path, registry)
     raw = load_toml(path)
     return resolve_scenario(raw, registry, source=str(path)), raw

@@ -35,6 +35,9 @@ import numpy as np
 from navbench.protocols import Plant, Truth
 from navbench.units import DEG, GRAVITY_LISBON
 
+#: ``Truth.attrs`` key of the actuator model (limits, time constants) a truth was flown with.
+ACTUATOR_LIMITS = "actuator_model"
+
 
 @dataclass(frozen=True)
 class Current:
@@ -280,7 +283,7 @@ def generate_truth(
         "duration_s": duration_s,
         "gravity_mps2": gravity_mps2,
         "current": asdict(current),
-        "actuators": asdict(actuators),
+        ACTUATOR_LIMITS: asdict(actuators),
     }
     info.update(attrs or {})
     return Truth(time_s=time_s, dtheta_b=dtheta, dvel_b=dvel, attrs=info, **out)

@@ -10,18 +10,18 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from dataclasses import fields
 from pathlib import Path
 
 import numpy as np
 
+from navbench.atomic import write_atomically
 from navbench.config import content_hash
-from navbench.navigation import BatchResult, NavigationSystem
 from navbench.protocols import Truth
 from navbench.rng import RunStreams
-from navbench.scenario import Scenario
-from navbench.strategy import Strategy
+from navbench.simulation.navigation import BatchResult, NavigationSystem
+from navbench.simulation.scenario import Scenario
+from navbench.simulation.strategy import Strategy
 
 _MEMORY: dict[str, Truth] = {}
 
@@ -42,7 +42,7 @@ def truth_key(scenario: Scenario, registry) -> str:
 
 
 def _generate(scenario: Scenario, registry) -> Truth:
-    from navbench.truth import Current
+    from navbench.simulation.truth import Current
 
     truth_cfg, sc = scenario.data["truth"], scenario.data["scenario"]
     plant_cls = registry.get("plant", truth_cfg["plant"]).obj
@@ -54,17 +54,9 @@ def _generate(scenario: Scenario, registry) -> Truth:
 
 
 def _save(truth: Truth, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
     arrays = {f.name: getattr(truth, f.name) for f in fields(truth) if f.name != "attrs"}
     arrays["attrs_json"] = np.array(json.dumps(truth.attrs, default=str))
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".npz", dir=path.parent)
-    os.close(fd)
-    try:
-        np.savez(tmp, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_atomically(path, lambda tmp: np.savez(tmp, **arrays), suffix=".npz")
 
 
 def _load(path: Path) -> Truth:

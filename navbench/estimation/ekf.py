@@ -33,7 +33,7 @@ Update. ``S = LLᵀ`` by LAPACK's batched Cholesky; with ``W = L⁻¹(PHᵀ + M)
 ``x += Wᵀ(L⁻¹ν)``, ``P −= WᵀW``, ``NIS = |L⁻¹ν|²``: S⁻¹ is never formed and the decrement is PSD.
 
 Backends. ``ErrorStateEKF(..., backend="numba")`` (the default when numba imports) runs predict and update as two
-compiled kernels (:mod:`navbench._ekf_kernels`) that work through the runs in groups of up to 100, runs-last inside
+compiled kernels (``_ekf_kernels``) that work through the runs in groups of up to 100, runs-last inside
 a group so that every operation is one SIMD loop over runs, on element-level sparsity patterns worked out once per
 block structure (sparse matrices stored compactly on their patterns; the packs and scratch of all of a filter's
 kernel calls share one buffer, :class:`_KernelArena`). P is kept in that layout between steps,
@@ -578,7 +578,7 @@ class _UpdatePlan:
 
     def kernel_args(self, x, P_g, diverged, result: AidingResult) -> tuple[tuple, UpdateStats]:
         """The numba backend's update: H and M packed onto the indices h, g; the arguments of the update kernel
-        (:func:`navbench._ekf_kernels.update`) and the statistics it will fill in."""
+        (:func:`navbench.estimation._ekf_kernels.update`) and the statistics it will fill in."""
         z = _c_array(result.z, np.float64, 2)
         n_runs, m = z.shape
         if n_runs != len(x):  # the kernel does not check bounds
@@ -661,7 +661,7 @@ def _positions(pattern: np.ndarray) -> np.ndarray:
 
 def _pair_program(out, starts, pos_x, pos_y, pos_add, zero: int) -> np.ndarray:
     """The index program of ``out = scale · X Y + Add`` on compact storage
-    (:func:`navbench._ekf_kernels._pair_product`): for every entry ``(i, j)`` of the pattern ``out`` (CSR order),
+    (:func:`._ekf_kernels._pair_product`): for every entry ``(i, j)`` of the pattern ``out`` (CSR order),
     the pairs ``(X_ik, Y_kj)`` of structurally non-zero factors, padded with the zero row to a multiple of three,
     and Add's entry at ``(i, j)`` (the zero row where none). ``starts``: the first rows of out, X, Y, Add in the
     scratch; ``pos_*``: entry positions within their matrices (:func:`_positions`, −1 off the pattern; ``pos_add``
@@ -686,7 +686,7 @@ class _KernelPredictPlan:
     B = Qt + ½ A Qt; where each lives in the kernel's compact scratch (``c_off``, regions shared by matrices that are
     never live together); the index programs of the four sparse-sparse products (:func:`_pair_program`); Ψ's CSR
     for the two dense products; and Qt's entries, where the kernel forms P̃ = P + Qt in place. Zero blocks cost
-    nothing. See :func:`navbench._ekf_kernels.predict`.
+    nothing. See :func:`navbench.estimation._ekf_kernels.predict`.
     """
 
     def __init__(self, layout: ErrorLayout, model: ErrorModel, arena: _KernelArena):
@@ -780,7 +780,7 @@ class _KernelPredictPlan:
                 raise ValueError(f"error-model block {key!r} has shape {value.shape} for {n_runs} runs of {shape}")
 
     def kernel_args(self, x, P_g, diverged, model: ErrorModel, dt: float) -> tuple:
-        """The blocks packed runs-last; the arguments of the predict kernel (:func:`navbench._ekf_kernels.predict`)."""
+        """The blocks packed runs-last; the arguments of the predict kernel (:func:`._ekf_kernels.predict`)."""
         f_pack, g_pack, psd_pack, scratch = self._buffers(x.shape[0])
         # An empty tuple cannot be iterated in numba: a model without F (G, psd) blocks packs one empty block.
         blocks = [tuple(_f64(d[k], len(x)) for k in keys) or (empty,) for d, keys, empty in
@@ -824,10 +824,10 @@ _KERNELS: list = []  # [module or None] once the numba import has been tried
 
 
 def _kernels():
-    """:mod:`navbench._ekf_kernels`, imported on first use (numba's import costs ~0.3 s), or None without numba."""
+    """:mod:`._ekf_kernels`, imported on first use (numba's import costs ~0.3 s), or None without numba."""
     if not _KERNELS:
         try:
-            from navbench import _ekf_kernels
+            from navbench.estimation import _ekf_kernels
         except ImportError:
             _ekf_kernels = None
         _KERNELS.append(_ekf_kernels)
@@ -889,7 +889,7 @@ class ErrorStateEKF:
     pd_check_every: predicts between Cholesky tests of P (0: never; the sign and finiteness tests run every step).
     chunk_runs: runs stepped together by the numpy backend (0: all); ~128 keeps one chunk's ~30 kB/run of scratch
     arrays in L2 (the numba kernels work in groups of runs, :func:`_lanes`, and ignore it).
-    backend: ``"numba"`` (compiled per-run kernels, :mod:`navbench._ekf_kernels`) or ``"numpy"`` (the reference
+    backend: ``"numba"`` (compiled per-run kernels, :mod:`._ekf_kernels`) or ``"numpy"`` (the reference
     path); ``None`` takes :data:`DEFAULT_BACKEND`, else numba when it imports. Both give the same results to rounding.
     """
 

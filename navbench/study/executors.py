@@ -1,6 +1,6 @@
 """Running a matrix's work units: in-process, on local processes, or on a Dask cluster; progress; the driver.
 
-A work unit (:class:`navbench.matrix.WorkUnit`) is one cell's strategy over a chunk of runs. :func:`compute_unit`
+A work unit (:class:`navbench.study.matrix.WorkUnit`) is one cell's strategy over a chunk of runs. :func:`compute_unit`
 runs one anywhere — it needs only the unit (picklable: scenario, strategy, runs, seed, the ``-p`` plugin modules) and
 builds the plugin registry itself — and returns the chunk's dataset to the driver, which alone writes the store (no
 shared file system needed, no two writers). Every executor hands the same units to the same function, and run ``i``
@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from navbench.errors import ConfigError, EnvironmentProblem
-from navbench.matrix import MatrixPlan, WorkUnit
+from navbench.study.matrix import MatrixPlan, WorkUnit
 
 EXECUTORS = ("local", "dask")
 
@@ -95,8 +95,8 @@ def compute_unit(unit: WorkUnit, registry=None) -> UnitResult:
     worker = f"{os.uname().nodename}:{os.getpid()}"
     try:
         registry = registry if registry is not None else worker_registry(unit.plugin_modules)
-        from navbench.pipeline import run_strategy
-        from navbench.results import batch_to_dataset
+        from navbench.simulation.pipeline import run_strategy
+        from navbench.study.results import batch_to_dataset
 
         result = run_strategy(unit.scenario, unit.strategy, registry, unit.runs, unit.seed, unit.output_rate_hz)
         ds = batch_to_dataset(result, {
@@ -393,7 +393,7 @@ def run_matrix(plan: MatrixPlan, store, executor, registry, progress: Progress |
     ``progress_factory(total_runs, total_cells, done_runs, done_cells)`` builds the progress reporter once the
     store knows what is already done (or pass a ready ``progress``).
     """
-    from navbench.pipeline import get_truth
+    from navbench.simulation.pipeline import get_truth
 
     start = time.perf_counter()
     outcome = MatrixOutcome()

@@ -1,0 +1,357 @@
+"""The navigation system: one strategy stepped over a batch of Monte Carlo runs, all runs in lockstep.
+
+Per filter step k (moderate rate, e.g. 50 Hz)::
+
+    INS propagate (K raw IMU increments)  →  error models (INS eq. 3 + extra-state rows from stateful sources)
+    →  covariance prediction  →  each aiding source in strategy order: residual → (correlated) update
+    →  direct-feedback correction (paper eq. 7 and below) of the INS and of the sources' own states  →  reset
+
+Components are composed once, before the loop (hooks never run inside it). Outputs are recorded at
+``output_rate_hz`` as float32: errors against the truth, the filter's 1σ, NEES of the full error state, NIS per
+aiding source, and each source's own diagnostics.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from navbench.errors import ConfigError
+from navbench.estimation import so3
+from navbench.estimation.ekf import ErrorStateEKF
+from navbench.protocols import (
+    BASE_ERROR_BLOCKS,
+    ErrorLayout,
+    InertialNoise,
+    InertialSensor,
+    NavState,
+    RunSetup,
+    SensorData,
+    StatefulAidingSource,
+    StepContext,
+    Truth,
+)
+from navbench.rng import RunStreams
+from navbench.simulation.scenario import Scenario
+from navbench.simulation.strategy import Strategy
+from navbench.units import DEG
+
+
+@dataclass
+class BatchResult:
+    """Recorded outputs of one batch: arrays ``(N, T_out, ...)`` float32 unless noted.
+
+    time_s (T_out,) · pos_err, vel_err (e frame), att_err (δλ, e frame, rad), euler_err (roll, pitch, yaw, rad) ·
+    pos_sd, vel_sd, att_sd (filter 1σ) · nees (N, T_out) · nis {source: (N, T_out)} (NaN where no update) ·
+    diagnostics {name: (N, T_out, ...)} from the sources · diverged (N,) bool · diverged_at_s (N,) (NaN if never) ·
+    nees_dof (int) · nis_dof {source: (N, T_out)} residual rows used · gated {source: (N,)} residuals rejected by
+    the source's chi-square gate.
+    """
+
+    time_s: np.ndarray
+    runs: tuple[int, ...]
+    arrays: dict[str, np.ndarray]
+    nis: dict[str, np.ndarray]
+    nis_dof: dict[str, np.ndarray]
+    diverged: np.ndarray
+    diverged_at_s: np.ndarray
+    nees_dof: int
+    gated: dict[str, np.ndarray] = field(default_factory=dict)
+    attrs: dict[str, Any] = field(default_factory=dict)
+
+
+def record_every(filter_rate_hz: float, output_rate_hz: float, key: str = "output_rate_hz") -> int:
+    """Filter steps per recorded output; ``output_rate_hz`` must divide ``filter_rate_hz`` (else a ConfigError that
+    names ``key``: a rate that does not divide would be silently changed, and the metrics with it)."""
+    if not (isinstance(output_rate_hz, (int, float)) and not isinstance(output_rate_hz, bool)
+            and np.isfinite(output_rate_hz) and output_rate_hz > 0):
+        raise ConfigError(f"{key} = {output_rate_hz!r}: expected a rate in Hz > 0")
+    ratio = filter_rate_hz / output_rate_hz
+    if ratio < 1.0 - 1e-9 or abs(ratio - round(ratio)) > 1e-9 * ratio:
+        allowed = ", ".join(f"{filter_rate_hz / k:g}" for k in range(1, 7))
+        raise ConfigError(f"{key} = {output_rate_hz!r}: must divide scenario.filter_rate_hz = {filter_rate_hz:g} "
+                          f"(filter_rate_hz / k for an integer k: {allowed}, …)")
+    return int(round(ratio))
+
+
+def sensor_models(scenario: Scenario, registry) -> dict[str, Any]:
+    """The scenario's sensor models ``{id: model}``, built from its ``[sensors.*]`` tables (no data yet)."""
+    return {sensor_id: registry.create("sensor", sensor_id, **params)
+            for sensor_id, params in scenario.data["sensors"].items()}
+
+
+def measure_sensors(
+    scenario: Scenario, truth: Truth, streams: RunStreams, registry
+) -> tuple[dict[str, Any], dict[str, SensorData]]:
+    """Every sensor of the scenario (the models, and their data for the batch: noise from each run's own streams)."""
+    models = sensor_models(scenario, registry)
+    return models, {sensor_id: model.measure(truth, streams) for sensor_id, model in models.items()}
+
+
+def is_inertial(model: Any) -> bool:
+    """Whether a sensor model is an inertial sensor (:class:`~navbench.protocols.InertialSensor`, its ``noise`` an
+    :class:`~navbench.protocols.InertialNoise`): the one the INS integrates."""
+    return isinstance(model, InertialSensor) and isinstance(model.noise, InertialNoise)
+
+
+def inertial_sensor_id(models: Mapping[str, Any], registry=None) -> str:
+    """The id of the scenario's one inertial sensor among its sensor ``models``, or a ConfigError."""
+    found = [sensor_id for sensor_id, model in models.items() if is_inertial(model)]
+    if len(found) == 1:
+        return found[0]
+    if found:
+        raise ConfigError(f"sensors: {', '.join(found)} are all inertial sensors; a scenario has exactly one (the INS "
+                          "integrates one IMU)")
+    known = ""
+    if registry is not None:
+        inertial = [c.id for c in registry if c.kind == "sensor" and isinstance(c.obj, type)
+                    and hasattr(c.obj, "noise")]
+        known = f" (registered inertial sensors: {', '.join(inertial) or 'none'})"
+    raise ConfigError(f"sensors: no inertial sensor among [{', '.join(models) or 'none'}]; every strategy needs one"
+                      f"{known}")
+
+
+def compose(scenario: Scenario, strategy: Strategy, streams: RunStreams, registry, models: Mapping[str, Any]):
+    """The strategy's propagator and aiding sources for a batch, ``(propagator, sources, setup)``: what the loop
+    steps. The propagator's rates come from the scenario and its noise model from the simulated inertial sensor
+    unless the strategy sets them. Needs no truth, so :func:`check_composes` can run it before anything is
+    computed."""
+    sc = scenario.data["scenario"]
+    inertial = models[inertial_sensor_id(models, registry)]
+    prop_params = dict(strategy.propagator.params)
+    prop_params.setdefault("imu_rate_hz", sc["imu_rate_hz"])
+    prop_params.setdefault("update_rate_hz", sc["filter_rate_hz"])
+    noise = inertial.noise  # the filter's noise model is matched to the simulated inertial sensor unless overridden
+    dt_imu = 1.0 / sc["imu_rate_hz"]
+    prop_params.setdefault("acc_noise_psd", noise.acc_noise_psd(dt_imu))
+    prop_params.setdefault("gyro_noise_psd", noise.gyro_noise_psd(dt_imu))
+    prop_params.setdefault("acc_bias_walk_psd", noise.acc_bias_walk_psd)
+    prop_params.setdefault("gyro_bias_walk_psd", noise.gyro_bias_walk_psd)
+    propagator = registry.create("propagator", strategy.propagator.id, **prop_params)
+    setup = RunSetup(streams.n_runs, streams, scenario.data, registry, propagator, models)
+    sources = [registry.create("aiding", spec.id, setup=setup, **spec.params) for spec in strategy.aiding]
+    return propagator, sources, setup
+
+
+def check_composes(scenario: Scenario, strategy: Strategy, registry, where: str) -> None:
+    """Build the strategy's components for one run (no truth, nothing computed), so that a parameter a component
+    refuses (a range, a missing sensor) is a ConfigError naming ``where`` before any work, not when its cell starts."""
+    from navbench.errors import NavbenchError
+
+    try:
+        compose(scenario, strategy, RunStreams(0, (0,), scenario.name), registry, sensor_models(scenario, registry))
+    except NavbenchError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+
+
+def initial_nav_state(scenario: Scenario, truth: Truth, streams: RunStreams) -> tuple[NavState, np.ndarray]:
+    """The filter's initial estimate: truth at t = 0 plus Table III errors (stream ``init``); biases start at zero.
+
+    Returns the nav state and the 1σ of the base error blocks' initial errors (15,) — the biases' 1σ is filled in by
+    the caller from the IMU's specification.
+    """
+    spec = scenario.data["initial_error"]
+    n = streams.n_runs
+    draws = streams.normal("init", (9,))
+    pos_sd, vel_sd, att_sd = spec["pos_sd_m"], spec["vel_sd_mps"], spec["att_sd_deg"] * DEG
+    d_pos = pos_sd * draws[:, 0:3]
+    d_vel = vel_sd * draws[:, 3:6]
+    d_att = att_sd * draws[:, 6:9]
+    nav = NavState(
+        pos_e=truth.pos_e[0] + d_pos,
+        vel_e=truth.vel_e[0] + d_vel,
+        # R̂ = R̃(δλ) R  (paper eq. 6)
+        mat_eb=so3.exp_so3(d_att) @ truth.mat_eb[0],
+        bias_acc_b=np.zeros((n, 3)),
+        bias_gyro_b=np.zeros((n, 3)),
+    )
+    sd = np.concatenate([np.full(3, pos_sd), np.full(3, vel_sd), np.full(3, att_sd), np.zeros(6)])
+    return nav, sd
+
+
+class NavigationSystem:
+    """One strategy composed for one batch of runs. Build it, then :meth:`run`."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        strategy: Strategy,
+        truth: Truth,
+        streams: RunStreams,
+        registry,
+        output_rate_hz: float = 10.0,
+    ):
+        self.scenario, self.strategy, self.truth, self.streams = scenario, strategy, truth, streams
+        sc = scenario.data["scenario"]
+        self.steps_per_update = int(round(sc["imu_rate_hz"] / sc["filter_rate_hz"]))
+        self.dt = 1.0 / sc["filter_rate_hz"]
+        self.n_steps = int(round(sc["duration_s"] * sc["filter_rate_hz"]))
+        self.record_every = record_every(sc["filter_rate_hz"], output_rate_hz)
+
+        models, self.sensors = measure_sensors(scenario, truth, streams, registry)
+        inertial_id = inertial_sensor_id(models, registry)
+        self.imu = self.sensors[inertial_id]
+        noise = models[inertial_id].noise
+        self.propagator, self.sources, _setup = compose(scenario, strategy, streams, registry, models)
+        extra = tuple(block for src in self.sources for block in getattr(src, "extra_states", ()))
+        self.layout = ErrorLayout(BASE_ERROR_BLOCKS).extended(extra)
+        self.stateful = [s for s in self.sources if isinstance(s, StatefulAidingSource) and s.extra_states]
+
+        self.nav, base_sd = initial_nav_state(scenario, truth, streams)
+        # Bias P₀ matched to the simulated IMU unless the propagator declares its own prior (a filter-side choice).
+        prior = getattr(self.propagator, "bias_prior_sd", {})
+        base_sd[9:12] = prior.get("bias_acc", noise.acc_bias_sd)
+        base_sd[12:15] = prior.get("bias_gyro", noise.gyro_bias_sd)
+        n, size = streams.n_runs, self.layout.size
+        P0 = np.zeros((n, size, size))
+        P0[:, :15, :15] = np.diag(base_sd**2)
+        for src in self.stateful:
+            for (row, col), cov in src.initial_covariance(self.nav).items():
+                rs, cs = self.layout.slice(row), self.layout.slice(col)
+                P0[:, rs, cs] = cov
+                P0[:, cs, rs] = np.swapaxes(cov, -1, -2)
+        self.ekf = ErrorStateEKF(self.layout, P0)
+
+    # ---------------------------------------------------------------------------------------------------------------
+    def _true_error(self, i_imu: int) -> dict[str, np.ndarray]:
+        """Estimate − truth at IMU sample index ``i_imu`` (a filter step's end), per error block: the propagator's
+        error definition for the base blocks, each stateful source's for its own."""
+        err = self.propagator.true_error(self.nav, self.truth, i_imu, self.imu)
+        truth = self.truth
+        for src in self.stateful:
+            err.update(src.error_against_truth(truth, i_imu))
+        return err
+
+    def _linearization_point(self, i_imu: int) -> NavState:
+        """Diagnostic (``linearize_at = "truth"``): the true nav state at IMU index ``i_imu``, (N runs)."""
+        truth, n = self.truth, self.streams.n_runs
+        return NavState(
+            pos_e=np.broadcast_to(truth.pos_e[i_imu], (n, 3)).copy(),
+            vel_e=np.broadcast_to(truth.vel_e[i_imu], (n, 3)).copy(),
+            mat_eb=np.broadcast_to(truth.mat_eb[i_imu], (n, 3, 3)).copy(),
+            bias_acc_b=self.imu.truth["bias_acc_b"][:, i_imu - 1].copy(),
+            bias_gyro_b=self.imu.truth["bias_gyro_b"][:, i_imu - 1].copy(),
+        )
+
+    def _true_imu_step(self, i_imu: int, imu_step):
+        """Diagnostic: ``imu_step`` with the readings compensated by the true biases instead of the estimated ones
+        (``f_raw − b = f̂ + δb``; the sensor noise stays in, as in the model)."""
+        from dataclasses import replace
+
+        return replace(imu_step,
+                       omega_b=imu_step.omega_b + self.nav.bias_gyro_b - self.imu.truth["bias_gyro_b"][:, i_imu - 1],
+                       specific_force_b=imu_step.specific_force_b + self.nav.bias_acc_b
+                       - self.imu.truth["bias_acc_b"][:, i_imu - 1])
+
+    def _add_second_order_mean(self, imu_step) -> None:
+        """Diagnostic (a propagator with ``second_order`` terms): the expected second-order error rates over this
+        step, from the predicted P, added to the predicted error mean (a truncated second-order filter); the updates
+        and the reset then carry it into the INS like any error estimate. Diverged runs stay frozen."""
+        drift = self.propagator.second_order_drift(self.nav, imu_step, self.ekf.P[:, :15, :15])
+        ok, dt, layout = ~self.ekf.diverged, self.dt, self.layout
+        x = self.ekf.x
+        x[ok, layout.slice("pos")] += (0.5 * dt * dt) * drift["vel"][ok]
+        x[ok, layout.slice("vel")] += dt * drift["vel"][ok]
+        x[ok, layout.slice("att")] += dt * drift["att"][ok]
+
+    def run(self) -> BatchResult:
+        n, layout, truth = self.streams.n_runs, self.layout, self.truth
+        n_out = self.n_steps // self.record_every + 1
+        time_out = np.arange(n_out) * self.record_every * self.dt
+        arrays = {
+            name: np.full((n, n_out, 3), np.nan, dtype=np.float32)
+            for name in ("pos_err", "vel_err", "att_err", "euler_err", "pos_sd", "vel_sd", "att_sd")
+        }
+        arrays["nees"] = np.full((n, n_out), np.nan, dtype=np.float32)
+        nis = {src.name: np.full((n, n_out), np.nan, dtype=np.float32) for src in self.sources}
+        nis_dof = {src.name: np.zeros((n, n_out), dtype=np.int16) for src in self.sources}
+        gated = {src.name: np.zeros(n, dtype=np.int32) for src in self.sources}
+        diagnostics: dict[str, np.ndarray] = {}
+        diverged_at = np.full(n, np.nan)
+
+        def record(j: int, k: int) -> None:
+            i_imu = k * self.steps_per_update
+            err = self._true_error(i_imu)
+            arrays["pos_err"][:, j] = err["pos"]
+            arrays["vel_err"][:, j] = err["vel"]
+            arrays["att_err"][:, j] = err["att"]
+            arrays["euler_err"][:, j] = so3.angle_wrap(
+                so3.euler_from_mat(self.nav.mat_eb) - so3.euler_from_mat(truth.mat_eb[i_imu])
+            )
+            P = self.ekf.P
+            diag = np.sqrt(np.clip(np.diagonal(P, axis1=1, axis2=2), 0.0, None))
+            arrays["pos_sd"][:, j] = diag[:, 0:3]
+            arrays["vel_sd"][:, j] = diag[:, 3:6]
+            arrays["att_sd"][:, j] = diag[:, 6:9]
+            dx = np.concatenate([err[name] for name in layout.names], axis=1)
+            ok = ~self.ekf.diverged
+            if np.any(ok):
+                sol = np.linalg.solve(P[ok], dx[ok][..., None])[..., 0]
+                arrays["nees"][ok, j] = np.einsum("ni,ni->n", dx[ok], sol)
+            for src in self.sources:
+                for name, value in getattr(src, "diagnostics", lambda _t, _i: {})(truth, i_imu).items():
+                    if name not in diagnostics:
+                        diagnostics[name] = np.full((n, n_out) + value.shape[1:], np.nan, dtype=np.float32)
+                    diagnostics[name][:, j] = value
+
+        record(0, 0)
+        imu_vals = self.imu.values
+        dtheta_all, dvel_all = imu_vals["dtheta_b"], imu_vals["dvel_b"]
+        K = self.steps_per_update
+        second_order = bool(getattr(self.propagator, "second_order", ()))
+        at_truth = getattr(self.propagator, "linearize_at", "estimate") == "truth"
+        for k in range(1, self.n_steps + 1):
+            i0, i1 = (k - 1) * K, k * K
+            self.nav, imu_step = self.propagator.propagate(self.nav, dtheta_all[:, i0:i1], dvel_all[:, i0:i1])
+            ctx = StepContext(k, k * self.dt, self.nav, imu_step, self.sensors, layout)
+            if at_truth:  # diagnostic ideal EKF: the INS Jacobians at the true state
+                models = [self.propagator.error_model(self._linearization_point(i1), self._true_imu_step(i1, imu_step))]
+            else:
+                models = [self.propagator.error_model(self.nav, imu_step)]
+            models.extend(src.propagate(ctx) for src in self.stateful)
+            self.ekf.predict(models, self.dt)
+            if second_order:
+                self._add_second_order_mean(imu_step)
+            j = k // self.record_every if k % self.record_every == 0 else -1
+            for src in self.sources:
+                result = src.residual(ctx)
+                if result is None:
+                    continue
+                stats = self.ekf.update(result)
+                gated[src.name] += stats.gated
+                if j >= 0:
+                    nis[src.name][:, j] = stats.nis
+                    nis_dof[src.name][:, j] = np.where(stats.applied, result.z.shape[1], 0)
+            dx = self.ekf.reset()
+            self.propagator.correct(self.nav, dx)
+            for src in self.stateful:
+                src.correct({b: dx[b] for b, _ in src.extra_states}, ctx)
+            newly = self.ekf.diverged & np.isnan(diverged_at)
+            diverged_at[newly] = k * self.dt
+            if j >= 0:
+                record(j, k)
+
+        arrays.update(diagnostics)
+        return BatchResult(
+            time_s=time_out,
+            runs=self.streams.runs,
+            arrays=arrays,
+            nis=nis,
+            nis_dof=nis_dof,
+            diverged=self.ekf.diverged.copy(),
+            diverged_at_s=diverged_at,
+            nees_dof=layout.size,
+            gated=gated,
+            attrs={"strategy": self.strategy.id, "layout": list(layout.blocks),
+                   # The sensors' declared outages travel with the results (JSON: {sensor id: [[t0, t1], ...]}).
+                   "outages_s": json.dumps({sid: [list(w) for w in data.outages_s]
+                                            for sid, data in self.sensors.items() if data.outages_s})},
+        )
+
+
+__all__ = ["BatchResult", "NavigationSystem", "check_composes", "compose", "inertial_sensor_id", "initial_nav_state",
+           "is_inertial", "measure_sensors", "record_every", "sensor_models"]
