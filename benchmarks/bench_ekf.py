@@ -144,8 +144,9 @@ def time_dense_predict(n_runs: int, steps: int, repeats: int) -> dict[str, float
 
 
 def _load_version(tree: str, tag: str):
-    """``ekf.py`` and ``_ekf_kernels.py`` of ``tree/navbench`` as modules ``_ab_ekf_<tag>``, ``_ab_kern_<tag>``, copied
-    into a scratch directory on ``sys.path`` (importable by name, so numba caches their kernels next to the copies)."""
+    """``ekf.py`` and ``_ekf_kernels.py`` of ``tree/navbench/estimation`` (or ``tree/navbench``, a tree from before
+    the layers) as modules ``_ab_ekf_<tag>``, ``_ab_kern_<tag>``, copied into a scratch directory on ``sys.path``
+    (importable by name, so numba caches their kernels next to the copies)."""
     import importlib
     import shutil
     import sys
@@ -155,8 +156,11 @@ def _load_version(tree: str, tag: str):
     os.makedirs(scratch, exist_ok=True)
     if scratch not in sys.path:
         sys.path.insert(0, scratch)
+    # navbench/estimation/ since the layers are folders; a tree from before that has them in navbench/.
+    folder = os.path.join(tree, "navbench", "estimation")
+    folder = folder if os.path.exists(os.path.join(folder, "ekf.py")) else os.path.join(tree, "navbench")
     for name, dst in (("_ekf_kernels.py", f"_ab_kern_{tag}.py"), ("ekf.py", f"_ab_ekf_{tag}.py")):
-        src_path, dst_path = os.path.join(tree, "navbench", name), os.path.join(scratch, dst)
+        src_path, dst_path = os.path.join(folder, name), os.path.join(scratch, dst)
         with open(src_path) as fh:
             text = fh.read()
         if os.path.exists(dst_path):

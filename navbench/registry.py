@@ -88,12 +88,12 @@ class Component:
 
 @dataclass
 class Registry:
-    """Components keyed by (kind, id). Filled through :meth:`add` during ``navbench_register``."""
+    """Components keyed by (kind, id). Filled by the typed ``add_<kind>`` methods (or :meth:`add`) during
+    ``navbench_register``."""
 
     _components: dict[tuple[str, str], Component] = field(default_factory=dict)
-    #: Set by the plugin manager around each plugin's hook call so :meth:`add` knows who is registering.
+    #: Set by the plugin manager around each plugin's hook call so the ``add_*`` methods know who is registering.
     current_plugin: tuple[str, str, str] = ("<unknown>", "", "")
-
     _defaults: dict[str, tuple[str, str]] = field(default_factory=dict)  #: kind → (id, registering plugin)
 
     def _where(self) -> str:

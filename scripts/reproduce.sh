@@ -8,7 +8,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 OUT=${OUT:-results/morgado2014}
-.venv/bin/navbench matrix benchmarks/morgado2014.toml --out "$OUT" "$@"
+.venv/bin/navbench matrix morgado2014 --out "$OUT" "$@"  # the named scenario of the navbench_morgado2014 plugin
 if .venv/bin/navbench report --help >/dev/null 2>&1; then
   .venv/bin/navbench report "$OUT"
 fi

@@ -1290,10 +1290,10 @@ def _window_rows(table) -> list[list[str]]:
              str(r["runs"])] for r in table.to_dict("records")]
 
 
-WINDOW_INTRO = ("The same ratios over the scenario's phases (metrics.scenario_windows): before the water "
-                "current, where the VD model is right up to its parameter errors, and from the current's onset to the "
-                "end, where the model, which knows no current, pulls the filter. Pooled RMS over the window's samples "
-                "and the runs, ratio with its 95 % paired bootstrap interval; windows.csv has every row.")
+WINDOW_INTRO = ("The same ratios over the scenario's phases (navbench.study.metrics.scenario_windows): before the "
+                "water current, where the VD model is right up to its parameter errors, and from the current's onset "
+                "to the end, where the model, which knows no current, pulls the filter. Pooled RMS over the window's "
+                "samples and the runs, ratio with its 95 % paired bootstrap interval; windows.csv has every row.")
 
 
 LEVEL_INTRO = ("The paper: levels 1–2 give 2.5x lower position errors than the baseline, level 3 1.5x (§VI), so level "
