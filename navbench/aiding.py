@@ -59,7 +59,7 @@ def _run_axis(a: Any, n: int) -> np.ndarray:
 
 def _finite_runs(a: np.ndarray) -> np.ndarray:
     """(N,) bool: the runs whose ``(N, ...)`` entries are all finite."""
-    return np.all(np.isfinite(a), axis=tuple(range(1, a.ndim)))
+    return np.isfinite(a).reshape(a.shape[0], -1).all(axis=1)
 
 
 class SampledAidingSource(ABC):
@@ -124,20 +124,25 @@ class SampledAidingSource(ABC):
         if m != self.n_rows:
             raise ValueError(f"{type(self).__name__}.measurement gave {m} residual rows; the source declared "
                              f"n_rows = {self.n_rows}")
+        cross_cov = rest[0] if rest else {}
+        # Finiteness per run; an array shared by every run (no run axis) is checked once, before it is broadcast.
+        valid = valid & _finite_runs(z)
+        for arr in (R, *H.values(), *cross_cov.values()):
+            arr = np.asarray(arr)
+            valid = valid & (_finite_runs(arr) if arr.ndim == 3 else bool(np.isfinite(arr).all()))
         H = {block: _run_axis(h, n) for block, h in H.items()}
         R = _run_axis(R, n)
-        cross_cov = {block: _run_axis(c, n) for block, c in (rest[0] if rest else {}).items()}
-        valid = valid & _finite_runs(z) & _finite_runs(R)
-        for a in (*H.values(), *cross_cov.values()):
-            valid &= _finite_runs(a)
-        if self.none_when_all_invalid and not np.any(valid):
+        cross_cov = {block: _run_axis(c, n) for block, c in cross_cov.items()}
+        all_valid = bool(valid.all())
+        if self.none_when_all_invalid and not all_valid and not valid.any():
             return None
+        if all_valid:  # the common step: nothing to mask, the measurement's arrays go on as they are
+            return AidingResult(z=z, H=H, R=R, valid=valid, cross_cov=cross_cov, gate=self.gate)
         z = np.where(valid[:, None], z, 0.0)
-        if not np.all(valid):
-            mask = valid[:, None, None]
-            H = {block: np.where(mask, h, 0.0) for block, h in H.items()}
-            R = np.where(mask, R, np.eye(m))
-            cross_cov = {block: np.where(mask, c, 0.0) for block, c in cross_cov.items()}
+        mask = valid[:, None, None]
+        H = {block: np.where(mask, h, 0.0) for block, h in H.items()}
+        R = np.where(mask, R, np.eye(m))
+        cross_cov = {block: np.where(mask, c, 0.0) for block, c in cross_cov.items()}
         return AidingResult(z=z, H=H, R=R, valid=valid, cross_cov=cross_cov, gate=self.gate)
 
     def diagnostics(self, truth: Truth, index: int) -> dict[str, np.ndarray]:

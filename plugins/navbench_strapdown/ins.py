@@ -213,6 +213,15 @@ def _bilinear_coefficients(n_steps: int, dt_high: float, corrections: bool) -> _
     )
 
 
+def _propagate_kernel():
+    """The compiled cycle (:func:`navbench_strapdown._kernels.propagate`), or None without numba."""
+    try:
+        from navbench_strapdown._kernels import propagate
+    except ImportError:
+        return None
+    return propagate
+
+
 def _exp_so3_rows(phi: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Eq. (7) for run-major ``phi`` (N, 3) with its Rodrigues coefficients ``a, b`` (N,): ``(N, 3, 3)``.
 
@@ -264,6 +273,10 @@ class StrapdownINS:
         ``"estimate"`` (the EKF, the paper's filter) or ``"truth"``: diagnostic, the error model's Jacobians taken
         at the true state and the truly bias-compensated readings (an "ideal EKF", which only a simulation can
         run). It separates the dynamics' linearisation error from every other cause of inconsistency.
+    backend
+        How :meth:`propagate` computes, not what: ``"numba"`` (a compiled kernel, :mod:`navbench_strapdown._kernels`)
+        or ``"numpy"`` (the reference the tests hold the kernel to, 1e-12); ``None``: numba when it imports. The
+        two agree to rounding (sums in another order).
     """
 
     def __init__(
@@ -281,6 +294,7 @@ class StrapdownINS:
         exact_rotation: bool = True,
         second_order: tuple[str, ...] | list[str] = (),
         linearize_at: str = "estimate",
+        backend: str | None = None,
     ) -> None:
         if imu_rate_hz <= 0 or update_rate_hz <= 0:
             raise ConfigError(f"imu_rate_hz and update_rate_hz must be > 0, got {imu_rate_hz}, {update_rate_hz}")
@@ -341,6 +355,14 @@ class StrapdownINS:
         #: The second-order terms whose expected value enters the predicted error mean (diagnostic; empty: off).
         self.second_order = tuple(t for t in SECOND_ORDER_TERMS if t in second_order)
         self._cycle = _bilinear_coefficients(self.steps_per_update, self.dt_high, self.corrections)
+        if backend not in (None, "numba", "numpy"):
+            raise ConfigError(f"propagator.strapdown.backend = {backend!r}: expected 'numba' or 'numpy' (or leave it "
+                              "out: numba when it imports)")
+        self._kernel = _propagate_kernel() if backend in (None, "numba") else None
+        if backend == "numba" and self._kernel is None:
+            raise ConfigError("propagator.strapdown.backend = 'numba': numba does not import here; use 'numpy'")
+        #: "numba" or "numpy": how :meth:`propagate` computes.
+        self.backend = "numba" if self._kernel is not None else "numpy"
         self._identity = np.eye(3)
         self._identity.flags.writeable = False
         self._neg_identity = -np.eye(3)
@@ -370,6 +392,8 @@ class StrapdownINS:
                 f"got dtheta_b {dtheta_b.shape}, dvel_b {dvel_b.shape}"
             )
         h, T = self.dt_high, self.dt
+        if self._kernel is not None:
+            return self._propagate_compiled(nav, dtheta_b, dvel_b)
         # Bias compensation (paper eqs. 1–2) into one component-first (2, 3, K, N) array [Δα, Δυ], so that every
         # vector operation below runs on contiguous rows.
         inc = np.empty((2, 3, n_steps, n_runs))
@@ -417,6 +441,19 @@ class StrapdownINS:
         # depend on the size of its batch (by ~1e-16 per step, 1e-11 after a mission).
         imu = ImuStep(dtheta_b, dvel_b, np.ascontiguousarray(alpha.T) / T, np.ascontiguousarray(ups.T) / T, T)
         return new, imu
+
+    def _propagate_compiled(self, nav: NavState, dtheta_b: np.ndarray, dvel_b: np.ndarray) -> tuple[NavState, ImuStep]:
+        """:meth:`propagate` by the compiled kernel (the same formulas, one loop over the runs)."""
+        n_runs, cyc = nav.n_runs, self._cycle
+        pos, vel, omega, force = (np.empty((n_runs, 3)) for _ in range(4))
+        mat = np.empty((n_runs, 3, 3))
+        f64 = np.ascontiguousarray
+        self._kernel(f64(dtheta_b), f64(dvel_b), f64(nav.bias_gyro_b, float), f64(nav.bias_acc_b, float),
+                     f64(nav.pos_e, float), f64(nav.vel_e, float), f64(nav.mat_eb, float), cyc.coning, cyc.sculling,
+                     cyc.position, cyc.s_weights, self.dt_high, self.dt, self.gravity_e, self.exact_rotation,
+                     _SERIES_THETA_SQ, pos, vel, mat, omega, force)
+        new = NavState(pos, vel, mat, nav.bias_acc_b.copy(), nav.bias_gyro_b.copy())
+        return new, ImuStep(dtheta_b, dvel_b, omega, force, self.dt)
 
     # -- error model ---------------------------------------------------------------------------------------------
 

@@ -1,0 +1,154 @@
+"""Compiled kernel of the strapdown cycle: the ``"numba"`` backend of :meth:`navbench_strapdown.StrapdownINS.propagate`.
+
+One loop over the runs, scalar code inside a run: the numpy path's formulas (bias compensation, the bilinear
+coning / sculling / scrolling forms, the exact rotation compensation, Rodrigues, one Newton–Schulz step), so the two
+agree to rounding. The orders of the sums differ (numpy's 3x3 products go through BLAS, the component sums through
+its reductions; here every sum runs in index order), which is ~1e-16 relative per cycle. No fastmath: a run's bits
+never depend on the other runs of the batch.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+_JIT = {"cache": True, "nogil": True}
+
+
+@njit(**_JIT)
+def _coefficients(s, series_limit):
+    """``sin θ/θ``, ``(1 − cos θ)/θ²``, ``(1 − sin θ/θ)/θ²``, ``(½ − (1 − cos θ)/θ²)/θ²`` of ``θ² = s``."""
+    if s >= series_limit:
+        theta = math.sqrt(s)
+        sin_c = math.sin(theta) / theta
+        half = math.sin(0.5 * theta)
+        one_minus_cos = 2.0 * half * half / s
+        return sin_c, one_minus_cos, (1.0 - sin_c) / s, (0.5 - one_minus_cos) / s
+    a = 1.0 - s / 6.0 * (1.0 - s / 20.0 * (1.0 - s / 42.0))
+    b = 0.5 - s / 24.0 * (1.0 - s / 30.0 * (1.0 - s / 56.0))
+    c = 1.0 / 6.0 - s / 120.0 * (1.0 - s / 42.0 * (1.0 - s / 72.0))
+    e = 1.0 / 24.0 - s / 720.0 * (1.0 - s / 56.0 * (1.0 - s / 90.0))
+    return a, b, c, e
+
+
+@njit(**_JIT)
+def propagate(dtheta, dvel, bias_gyro, bias_acc, pos0, vel0, mat0, coning, sculling, position, s_weights, h, T,
+              gravity, exact_rotation, series_limit, pos, vel, mat, omega, force):
+    """One moderate cycle for every run: raw increments ``dtheta, dvel (N, K, 3)``, biases (N, 3), the cycle-start
+    state ``pos0, vel0 (N, 3), mat0 (N, 3, 3)``; the bilinear forms ``coning, sculling, position (K, K)``,
+    ``s_weights (K,)``; writes the cycle-end ``pos, vel, mat`` and the mean compensated rate and specific force
+    ``omega, force (N, 3)`` (``α/T``, ``υ/T``)."""
+    n_runs, n_steps = dtheta.shape[0], dtheta.shape[1]
+    da = np.empty((n_steps, 3))
+    du = np.empty((n_steps, 3))
+    rc = np.empty((n_steps, 3))
+    rs = np.empty((n_steps, 3))
+    rp = np.empty((n_steps, 3))
+    alpha, ups, beta, scul, r_bil, a_x_u = (np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3),
+                                            np.empty(3))
+    phi, dv, dr, axaxu = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
+    rot, tmp, ns = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3))
+    for n in range(n_runs):
+        for c in range(3):
+            alpha[c] = 0.0
+            ups[c] = 0.0
+            for l in range(n_steps):
+                da[l, c] = dtheta[n, l, c] - h * bias_gyro[n, c]
+                du[l, c] = dvel[n, l, c] - h * bias_acc[n, c]
+                alpha[c] += da[l, c]
+                ups[c] += du[l, c]
+        for a in range(n_steps):
+            for c in range(3):
+                sc = 0.0
+                ss = 0.0
+                sp = 0.0
+                for b in range(n_steps):
+                    sc += coning[a, b] * da[b, c]
+                    ss += sculling[a, b] * du[b, c]
+                    sp += position[a, b] * du[b, c]
+                rc[a, c], rs[a, c], rp[a, c] = sc, ss, sp
+        for c in range(3):
+            beta[c] = 0.0
+            scul[c] = 0.0
+            r_bil[c] = 0.0
+            a_x_u[c] = 0.0
+        for a in range(n_steps):
+            x, y, z = da[a, 0], da[a, 1], da[a, 2]
+            beta[0] += y * rc[a, 2] - z * rc[a, 1]
+            beta[1] += z * rc[a, 0] - x * rc[a, 2]
+            beta[2] += x * rc[a, 1] - y * rc[a, 0]
+            scul[0] += y * rs[a, 2] - z * rs[a, 1]
+            scul[1] += z * rs[a, 0] - x * rs[a, 2]
+            scul[2] += x * rs[a, 1] - y * rs[a, 0]
+            r_bil[0] += y * rp[a, 2] - z * rp[a, 1]
+            r_bil[1] += z * rp[a, 0] - x * rp[a, 2]
+            r_bil[2] += x * rp[a, 1] - y * rp[a, 0]
+            a_x_u[0] += y * ups[2] - z * ups[1]
+            a_x_u[1] += z * ups[0] - x * ups[2]
+            a_x_u[2] += x * ups[1] - y * ups[0]
+        phi_sq = 0.0
+        alpha_sq = 0.0
+        alpha_ups = 0.0
+        for c in range(3):
+            phi[c] = alpha[c] + beta[c]
+            phi_sq += phi[c] * phi[c]
+            alpha_sq += alpha[c] * alpha[c]
+            alpha_ups += alpha[c] * ups[c]
+        ca0, cb0, _, _ = _coefficients(phi_sq, series_limit)
+        _, cb1, cc1, ce1 = _coefficients(alpha_sq, series_limit)
+        for c in range(3):
+            s_ups = 0.0
+            for a in range(n_steps):
+                s_ups += s_weights[a] * du[a, c]
+            if exact_rotation:
+                axaxu[c] = alpha[c] * alpha_ups - ups[c] * alpha_sq  # α × (α × υ)
+                dv[c] = ups[c] + cb1 * a_x_u[c] + cc1 * axaxu[c] + scul[c]
+                dr[c] = s_ups + r_bil[c] + T * ((cc1 - 1.0 / 6.0) * a_x_u[c] + ce1 * axaxu[c])
+            else:
+                dv[c] = ups[c] + 0.5 * a_x_u[c] + scul[c]
+                dr[c] = s_ups + r_bil[c]
+        for i in range(3):
+            dv_e = 0.0
+            dr_e = 0.0
+            for k in range(3):
+                dv_e += mat0[n, i, k] * dv[k]
+                dr_e += mat0[n, i, k] * dr[k]
+            vel[n, i] = vel0[n, i] + dv_e + gravity[i] * T
+            pos[n, i] = pos0[n, i] + vel0[n, i] * T + (0.5 * T * T) * gravity[i] + dr_e
+        # Rodrigues (eq. 7): (1 − b θ²) I + a [φ×] + b φ φᵀ.
+        diag = 1.0 - cb0 * phi_sq
+        for i in range(3):
+            for j in range(3):
+                rot[i, j] = (cb0 * phi[i]) * phi[j]
+            rot[i, i] += diag
+        ax, ay, az = ca0 * phi[0], ca0 * phi[1], ca0 * phi[2]
+        rot[0, 1] -= az
+        rot[0, 2] += ay
+        rot[1, 0] += az
+        rot[1, 2] -= ax
+        rot[2, 0] -= ay
+        rot[2, 1] += ax
+        for i in range(3):
+            for j in range(3):
+                acc = 0.0
+                for k in range(3):
+                    acc += mat0[n, i, k] * rot[k, j]
+                tmp[i, j] = acc
+        # One Newton–Schulz step R (3I − RᵀR)/2.
+        for i in range(3):
+            for j in range(3):
+                acc = 0.0
+                for k in range(3):
+                    acc += tmp[k, i] * tmp[k, j]
+                ns[i, j] = (1.5 if i == j else 0.0) - 0.5 * acc
+        for i in range(3):
+            for j in range(3):
+                acc = 0.0
+                for k in range(3):
+                    acc += tmp[i, k] * ns[k, j]
+                mat[n, i, j] = acc
+        for c in range(3):
+            omega[n, c] = alpha[c] / T
+            force[n, c] = ups[c] / T

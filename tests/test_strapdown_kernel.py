@@ -1,0 +1,66 @@
+"""The strapdown cycle's compiled kernel against the numpy reference (``StrapdownINS(backend=...)``)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from navbench.protocols import NavState
+from navbench_strapdown import StrapdownINS
+
+pytest.importorskip("numba")
+
+
+def _inputs(n: int, k: int, seed: int, rate_scale: float):
+    """Random cycle inputs: rates up to ``rate_scale`` rad/s (large ones take the closed-form coefficients), specific
+    forces around 1 g, biases at the IMU's turn-on scale, attitudes uniform on SO(3)."""
+    rng = np.random.default_rng(seed)
+    h = 0.01
+    dtheta = rate_scale * h * rng.normal(size=(n, k, 3))
+    dvel = h * (np.array([0.0, 0.0, -9.8]) + rng.normal(size=(n, k, 3)))
+    nav = NavState(pos_e=100.0 * rng.normal(size=(n, 3)), vel_e=rng.normal(size=(n, 3)),
+                   mat_eb=Rotation.random(n, random_state=seed).as_matrix(),
+                   bias_acc_b=0.1 * rng.normal(size=(n, 3)), bias_gyro_b=1e-3 * rng.normal(size=(n, 3)))
+    return nav, dtheta, dvel
+
+
+@pytest.mark.parametrize("k", [1, 2, 4])
+@pytest.mark.parametrize("rate_scale", [0.1, 30.0])  # θ² per cycle below and above the series limit (1e-3)
+@pytest.mark.parametrize(("corrections", "exact_rotation"), [(True, True), (False, True), (True, False)])
+def test_kernel_equals_the_numpy_reference(k, rate_scale, corrections, exact_rotation):
+    kw = {"imu_rate_hz": 100.0, "update_rate_hz": 100.0 / k, "corrections": corrections,
+          "exact_rotation": exact_rotation}
+    compiled, reference = StrapdownINS(**kw, backend="numba"), StrapdownINS(**kw, backend="numpy")
+    assert (compiled.backend, reference.backend) == ("numba", "numpy")
+    for n in (1, 3, 150):
+        nav, dtheta, dvel = _inputs(n, k, seed=n + 7 * k, rate_scale=rate_scale)
+        new_c, imu_c = compiled.propagate(nav, dtheta, dvel)
+        new_r, imu_r = reference.propagate(nav, dtheta, dvel)
+        # The same formulas, sums in another order: rounding of the largest terms (|p| ~ 300 m, |R| = 1), 1e-12 of
+        # each array's scale (a wrong term or sign would be O(h²) ≈ 1e-4 relative or more).
+        for what, c, r in (("pos", new_c.pos_e, new_r.pos_e), ("vel", new_c.vel_e, new_r.vel_e),
+                           ("mat", new_c.mat_eb, new_r.mat_eb), ("omega", imu_c.omega_b, imu_r.omega_b),
+                           ("force", imu_c.specific_force_b, imu_r.specific_force_b)):
+            scale = max(1.0, float(np.max(np.abs(r))))
+            np.testing.assert_allclose(c, r, rtol=0, atol=1e-12 * scale, err_msg=what)
+        assert imu_c.omega_b.flags.c_contiguous and imu_c.specific_force_b.flags.c_contiguous
+        np.testing.assert_array_equal(new_c.bias_acc_b, nav.bias_acc_b)
+
+
+def test_kernel_runs_are_batch_independent():
+    ins = StrapdownINS(backend="numba")
+    nav, dtheta, dvel = _inputs(20, 2, seed=3, rate_scale=5.0)
+    batch, imu = ins.propagate(nav, dtheta, dvel)
+    for run in (0, 7, 19):
+        alone, imu1 = ins.propagate(nav.take([run]), dtheta[run:run + 1], dvel[run:run + 1])
+        np.testing.assert_array_equal(alone.mat_eb[0], batch.mat_eb[run])  # scalar code per run: the same bits
+        np.testing.assert_array_equal(alone.pos_e[0], batch.pos_e[run])
+        np.testing.assert_array_equal(imu1.omega_b[0], imu.omega_b[run])
+
+
+def test_backend_is_checked():
+    from navbench.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"^propagator.strapdown.backend = 'gpu': expected 'numba' or 'numpy'"):
+        StrapdownINS(backend="gpu")
