@@ -26,6 +26,8 @@ Everything is batched over runs' parameter sets: a plant built from ``N`` parame
 
 from __future__ import annotations
 
+import math
+import os
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
@@ -277,6 +279,40 @@ def nominal_parameters(n_runs: int = 1) -> InfanteParameters:
 
 
 # -------------------------------------------------------------------------------------------------------------------
+# Backend choice
+# -------------------------------------------------------------------------------------------------------------------
+
+#: Backend of plants built without ``backend=``: ``"numba"`` (the compiled kernel of :mod:`._kernels`), ``"numpy"``
+#: (the reference path below), or None: numba when it imports. The environment variable
+#: ``NAVBENCH_INFANTE_BACKEND`` sets it for a whole process (e.g. to run a study on the reference path).
+DEFAULT_BACKEND: str | None = os.environ.get("NAVBENCH_INFANTE_BACKEND") or None
+BACKENDS = ("numba", "numpy")
+
+_KERNELS: list = []  # [module or None] once the numba import has been tried
+_KERNEL_TAILS = ((3,), (3,), (3, 3), (5,))  # trailing shapes of vel_b, omega_b, mat_eb, fctrl
+
+
+def _kernels():
+    """:mod:`._kernels`, imported on first use (numba's import costs ~0.3 s), or None without numba."""
+    if not _KERNELS:
+        try:
+            from navbench_infante import _kernels as module
+        except ImportError:
+            module = None
+        _KERNELS.append(module)
+    return _KERNELS[0]
+
+
+def _resolve_backend(backend: str | None) -> str:
+    backend = backend or DEFAULT_BACKEND or ("numba" if _kernels() is not None else "numpy")
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown INFANTE plant backend {backend!r}: 'numba' or 'numpy'")
+    if backend == "numba" and _kernels() is None:
+        raise ImportError("the 'numba' INFANTE plant backend needs numba (pip install 'numba>=0.59')")
+    return backend
+
+
+# -------------------------------------------------------------------------------------------------------------------
 # The plant
 # -------------------------------------------------------------------------------------------------------------------
 
@@ -437,12 +473,16 @@ class InfanteDynamics:
     so one evaluation costs a fixed handful of array operations whatever ``N`` is. The Jacobians are analytic
     (:meth:`accelerations_and_jacobians`).
 
-    params: a batch of parameter sets (default: one nominal set).
+    params: a batch of parameter sets (default: one nominal set). backend: ``"numba"`` (one compiled kernel per
+    evaluation, :mod:`navbench_infante._kernels`, reading the same tables) or ``"numpy"`` (the reference path);
+    None takes :data:`DEFAULT_BACKEND`, else numba when it imports. Both agree to rounding (summation order differs,
+    see :mod:`navbench_infante._kernels`). ``backend`` can also be assigned on a built plant.
     """
 
     id = "infante"
 
-    def __init__(self, params: InfanteParameters | None = None) -> None:
+    def __init__(self, params: InfanteParameters | None = None, *, backend: str | None = None) -> None:
+        self.backend = backend
         params = nominal_parameters() if params is None else params
         self.params = params
         geo = params.geometry
@@ -500,6 +540,42 @@ class InfanteDynamics:
                     for dof, i, k, s in _CROSSFLOW_DOFS for col, j, dk, sv in _CROSSFLOW_VARS]
         self._cross_value_plan = self._plan(value_plan)
         self._cross_full_plan = self._plan(value_plan + jac_plan)
+
+    @property
+    def backend(self) -> str:
+        """``"numba"`` or ``"numpy"``: which implementation evaluates the model (assignable; None: the default)."""
+        return self._backend
+
+    @backend.setter
+    def backend(self, value: str | None) -> None:
+        self._backend = _resolve_backend(value)
+        self._kernel_tables = None  # packed on the first compiled evaluation
+
+    def _evaluate_compiled(self, vel_b, omega_b, mat_eb, fctrl, order: int, apply_minv: bool = True) -> np.ndarray:
+        """:meth:`_evaluate` by the compiled kernel: (…, N, 6, X), or (order 0) (…, N, 6), q̇ if ``apply_minv``
+        else τ − C q. Inputs with fewer leading axes than the others (a shared R or f_ctrl) are not copied."""
+        kernels = _KERNELS[0]
+        if self._kernel_tables is None:
+            self._kernel_tables = kernels.pack(self, (_ONE, _U, _P, _DB2, _UEPS, _PROP, _GX, _N_AUG),
+                                               _JAC_STATE + _JAC_FINS)
+        # (Plain Python below: at N ~ 100 the numpy helpers' ~1-2 µs per call would be a sizeable part of the cost.)
+        args = [x if type(x) is np.ndarray and x.dtype == np.float64 else np.asarray(x, dtype=float)
+                for x in (vel_b, omega_b, mat_eb, fctrl)]
+        n = args[0].shape[-2]
+        leads = [x.shape[:x.ndim - 1 - len(tail)] for x, tail in zip(args, _KERNEL_TAILS)]
+        lead = max(leads, key=len)
+        if any(x_lead != lead and x_lead != () for x_lead in leads):
+            lead = np.broadcast_shapes(*leads)
+        n_lead = math.prod(lead)
+        for i, (x, tail, x_lead) in enumerate(zip(args, _KERNEL_TAILS, leads)):
+            if x_lead != lead and math.prod(x_lead) != 1:
+                x = np.broadcast_to(x, (*lead, n, *tail))
+            x = x.reshape(-1, n, *tail)  # (L or 1, N, tail)
+            args[i] = x if x.flags.c_contiguous else np.ascontiguousarray(x)
+        n_cols = kernels.N_COLS[order]
+        out = np.empty((n_lead, n, 6, n_cols))
+        kernels.run(self._kernel_tables, order, apply_minv, *args, out)
+        return out.reshape(*lead, n, 6) if order == 0 else out.reshape(*lead, n, 6, n_cols)
 
     @staticmethod
     def _plan(entries):
@@ -593,6 +669,8 @@ class InfanteDynamics:
 
         order 0 returns τ − C q (…, N, 6) instead (no M⁻¹).
         """
+        if self._backend == "numba":
+            return self._evaluate_compiled(vel_b, omega_b, mat_eb, fctrl, order, apply_minv=False)
         lead, n = vel_b.shape[:-2], vel_b.shape[-2]
 
         def flat(x, tail):  # (…, N, tail) -> (L, N, tail), broadcasting to vel_b's leading axes
@@ -638,6 +716,8 @@ class InfanteDynamics:
 
     def q_dot(self, vel_b, omega_b, mat_eb, fctrl) -> np.ndarray:
         """``q̇_r = (M_RB + M_A)⁻¹ (τ − C q)`` stacked ``[f_v, f_ω]`` (…, N, 6)."""
+        if self._backend == "numba":
+            return self._evaluate_compiled(vel_b, omega_b, mat_eb, fctrl, order=0)
         tau = self._evaluate(vel_b, omega_b, mat_eb, fctrl, order=0)
         return np.einsum("nij,...nj->...ni", self.mass_matrix_inv, tau)
 
