@@ -165,7 +165,9 @@ def sigkill_then_resume(cwd: Path) -> subprocess.CompletedProcess:
 
 
 def ctrl_c(cwd: Path) -> subprocess.CompletedProcess:
-    write(cwd / "m.toml", MATRIX.replace("runs = 4", "runs = 8"))
+    # 24 runs (12 units of 2): the work left after the first chunk file (what the loop below waits for) must outlast
+    # the polling, even where the kernels are compiled or cached fast; with 8 runs a quick machine finished first.
+    write(cwd / "m.toml", MATRIX.replace("runs = 4", "runs = 24"))
     env = dict(os.environ, PYTHONPATH=str(cwd), NAVBENCH_CACHE_DIR=str(cwd.parent / "cache"))
     proc = subprocess.Popen([sys.executable, "-m", "navbench.cli", "matrix", "m.toml", "--out", "store",
                              "--workers", "1", "--quiet"], cwd=cwd, env=env, stdout=subprocess.PIPE,
