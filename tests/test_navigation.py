@@ -60,7 +60,8 @@ def test_initial_errors_follow_table_iii(short):
     np.testing.assert_allclose(sd[:9], [5.0] * 3 + [0.5] * 3 + [np.deg2rad(1.0)] * 3)
 
 
-def test_strapdown_correct_is_eq7():
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_strapdown_correct_is_eq7(backend):
     """R̂⁺ = R̃ᵀ(δλ) R̂⁻: correcting a state whose attitude error is exactly δλ recovers the truth."""
     rng = np.random.default_rng(1)
     truth_mat = so3.exp_so3(rng.normal(size=(5, 3)))
@@ -72,7 +73,7 @@ def test_strapdown_correct_is_eq7():
     before = nav.copy()
     dx = {"pos": before.pos_e - 1.0, "vel": before.vel_e * 0.5, "att": d_att,
           "bias_acc": before.bias_acc_b, "bias_gyro": before.bias_gyro_b * 2}
-    StrapdownINS.correct(nav, dx)
+    StrapdownINS(backend=backend).correct(nav, dx)
     np.testing.assert_allclose(nav.mat_eb, truth_mat, atol=1e-14)
     np.testing.assert_allclose(nav.pos_e, 1.0, atol=1e-14)
     np.testing.assert_allclose(nav.vel_e, before.vel_e * 0.5, atol=1e-14)

@@ -59,6 +59,21 @@ def test_kernel_runs_are_batch_independent():
         np.testing.assert_array_equal(imu1.omega_b[0], imu.omega_b[run])
 
 
+@pytest.mark.parametrize("scale", [1e-6, 0.05, 2.0])  # below and above the small-angle series switch (1e-4 rad)
+def test_compiled_correction_equals_the_numpy_reference(scale):
+    rng = np.random.default_rng(11)
+    nav, _, _ = _inputs(150, 2, seed=5, rate_scale=1.0)
+    dx = {"pos": rng.normal(size=(150, 3)), "vel": rng.normal(size=(150, 3)), "att": scale * rng.normal(size=(150, 3)),
+          "bias_acc": 1e-3 * rng.normal(size=(150, 3)), "bias_gyro": 1e-4 * rng.normal(size=(150, 3))}
+    compiled, reference = nav.copy(), nav.copy()
+    StrapdownINS(backend="numba").correct(compiled, dx)
+    StrapdownINS(backend="numpy").correct(reference, dx)
+    for name in ("pos_e", "vel_e", "bias_acc_b", "bias_gyro_b"):  # one subtraction each: the same bits
+        np.testing.assert_array_equal(getattr(compiled, name), getattr(reference, name))
+    # exp(−δλ) R: a 3x3 product summed in another order than BLAS's, rounding of |R| = 1.
+    np.testing.assert_allclose(compiled.mat_eb, reference.mat_eb, rtol=0, atol=1e-15 * 8)
+
+
 def test_backend_is_checked():
     from navbench.errors import ConfigError
 

@@ -152,3 +152,49 @@ def propagate(dtheta, dvel, bias_gyro, bias_acc, pos0, vel0, mat0, coning, scull
         for c in range(3):
             omega[n, c] = alpha[c] / T
             force[n, c] = ups[c] / T
+
+
+@njit(**_JIT)
+def correct(pos, vel, mat, bias_acc, bias_gyro, d_pos, d_vel, d_att, d_bias_acc, d_bias_gyro, small_angle):
+    """Direct feedback in place (paper eq. 7 and below): ``R ← exp(−δλ) R``, ``p ← p − δp``, … for every run.
+    ``exp`` as :func:`navbench.estimation.so3.exp_so3`: ``(1 − b θ²) I + a [ξ×] + b ξξᵀ`` with ξ = −δλ, series
+    coefficients below θ = ``small_angle``."""
+    rot = np.empty((3, 3))
+    out = np.empty((3, 3))
+    for n in range(pos.shape[0]):
+        for c in range(3):
+            pos[n, c] -= d_pos[n, c]
+            vel[n, c] -= d_vel[n, c]
+            bias_acc[n, c] -= d_bias_acc[n, c]
+            bias_gyro[n, c] -= d_bias_gyro[n, c]
+        x, y, z = -d_att[n, 0], -d_att[n, 1], -d_att[n, 2]
+        s = x * x + y * y + z * z
+        theta = math.sqrt(s)
+        if theta < small_angle:
+            a = 1.0 - s / 6.0 + s * s / 120.0
+            b = 0.5 - s / 24.0 + s * s / 720.0
+        else:
+            a = math.sin(theta) / theta
+            b = (1.0 - math.cos(theta)) / (theta * theta)
+        xi = (x, y, z)
+        diag = 1.0 - b * s
+        for i in range(3):
+            for j in range(3):
+                rot[i, j] = (b * xi[i]) * xi[j]
+            rot[i, i] += diag
+        ax, ay, az = a * x, a * y, a * z
+        rot[0, 1] -= az
+        rot[0, 2] += ay
+        rot[1, 0] += az
+        rot[1, 2] -= ax
+        rot[2, 0] -= ay
+        rot[2, 1] += ax
+        for i in range(3):
+            for j in range(3):
+                acc = 0.0
+                for k in range(3):
+                    acc += rot[i, k] * mat[n, k, j]
+                out[i, j] = acc
+        for i in range(3):
+            for j in range(3):
+                mat[n, i, j] = out[i, j]

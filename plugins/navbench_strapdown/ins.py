@@ -44,6 +44,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from navbench.errors import ConfigError
+from navbench.estimation.so3 import _SMALL_ANGLE as _SO3_SMALL_ANGLE
 from navbench.estimation.so3 import exp_so3, log_so3, skew
 from navbench.protocols import ErrorModel, ImuStep, NavState, SensorData, Truth
 from navbench.units import DEG_PER_S, GRAVITY_LISBON, MG
@@ -213,6 +214,21 @@ def _bilinear_coefficients(n_steps: int, dt_high: float, corrections: bool) -> _
     )
 
 
+def _correct_kernel():
+    """The compiled correction (:func:`navbench_strapdown._kernels.correct`), or None without numba."""
+    try:
+        from navbench_strapdown._kernels import correct
+    except ImportError:
+        return None
+    return correct
+
+
+def _in_place_ok(nav: NavState) -> bool:
+    """The compiled correction writes the state's arrays in place: they must be C-contiguous float64 and writable."""
+    return all(type(a) is np.ndarray and a.dtype == np.float64 and a.flags.c_contiguous and a.flags.writeable
+               for a in (nav.pos_e, nav.vel_e, nav.mat_eb, nav.bias_acc_b, nav.bias_gyro_b))
+
+
 def _propagate_kernel():
     """The compiled cycle (:func:`navbench_strapdown._kernels.propagate`), or None without numba."""
     try:
@@ -359,6 +375,7 @@ class StrapdownINS:
             raise ConfigError(f"propagator.strapdown.backend = {backend!r}: expected 'numba' or 'numpy' (or leave it "
                               "out: numba when it imports)")
         self._kernel = _propagate_kernel() if backend in (None, "numba") else None
+        self._correct_kernel = _correct_kernel() if self._kernel is not None else None
         if backend == "numba" and self._kernel is None:
             raise ConfigError("propagator.strapdown.backend = 'numba': numba does not import here; use 'numpy'")
         #: "numba" or "numpy": how :meth:`propagate` computes.
@@ -457,10 +474,15 @@ class StrapdownINS:
 
     # -- error model ---------------------------------------------------------------------------------------------
 
-    @staticmethod
-    def correct(nav: NavState, dx) -> None:
+    def correct(self, nav: NavState, dx) -> None:
         """Direct feedback, paper eq. (7) and below: R̂⁺ = R̃ᵀ(δλ̂) R̂⁻, p̂⁺ = p̂⁻ − δp̂, … (in place); ``dx`` maps the
-        base blocks to (N, 3)."""
+        base blocks to (N, 3). The numba backend does it in one compiled call on the same formulas."""
+        if self._correct_kernel is not None and _in_place_ok(nav):
+            f64 = np.ascontiguousarray
+            self._correct_kernel(nav.pos_e, nav.vel_e, nav.mat_eb, nav.bias_acc_b, nav.bias_gyro_b,
+                                 f64(dx["pos"], float), f64(dx["vel"], float), f64(dx["att"], float),
+                                 f64(dx["bias_acc"], float), f64(dx["bias_gyro"], float), _SO3_SMALL_ANGLE)
+            return
         nav.pos_e -= dx["pos"]
         nav.vel_e -= dx["vel"]
         nav.mat_eb = exp_so3(-dx["att"]) @ nav.mat_eb  # R̃ᵀ(δλ) = R̃(−δλ)

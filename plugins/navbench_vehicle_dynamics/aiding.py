@@ -150,6 +150,7 @@ class VehicleDynamicsAiding:
         settle_accel_sd_mps2: float = INFLATED_ACCEL_MODEL_SD_MPS2,
         settle_omega_psd: float = INFLATED_OMEGA_MODEL_PSD,
         name: str = "vehicle_dynamics",
+        backend: str | None = None,
     ):
         if isinstance(level, bool) or not isinstance(level, (int, float)):
             raise ConfigError(f"aiding.vehicle_dynamics.level = {level!r}: expected a number (0, 1, 2, 3 or a "
@@ -162,6 +163,14 @@ class VehicleDynamicsAiding:
                            ("settle_accel_sd_mps2", settle_accel_sd_mps2), ("settle_omega_psd", settle_omega_psd)):
             if not value >= 0:
                 raise ConfigError(f"aiding.vehicle_dynamics.{key} = {value!r}: must be >= 0")
+        if backend not in (None, "numba", "numpy"):
+            raise ConfigError(f"aiding.vehicle_dynamics.backend = {backend!r}: expected 'numba' or 'numpy' (or leave "
+                              "it out: numba when it imports)")
+        #: How the residual is computed (not what): the compiled kernel or the numpy reference (the current-state
+        #: variant always takes the numpy path).
+        self._residual_kernel = _residual_kernel() if backend != "numpy" else None
+        if backend == "numba" and self._residual_kernel is None:
+            raise ConfigError("aiding.vehicle_dynamics.backend = 'numba': numba does not import here; use 'numpy'")
         setup.sensor(actuators, needed_by="aiding vehicle_dynamics (measured f_ctrl)")
         self.name = name
         self.actuators = actuators
@@ -278,6 +287,8 @@ class VehicleDynamicsAiding:
         return (omega + dt / 6 * (k1w + 2 * k2w + 2 * k3w + k4w), vel_vd + dt / 6 * (k1v + 2 * k2v + 2 * k3v + k4v))
 
     def residual(self, ctx: StepContext) -> AidingResult:
+        if self._residual_kernel is not None and not self.estimate_current:
+            return self._residual_compiled(ctx)
         nav, imu, jac = ctx.nav, ctx.imu, self._jac
         n = nav.n_runs
         mat_be = np.swapaxes(nav.mat_eb, 1, 2)
@@ -330,6 +341,26 @@ class VehicleDynamicsAiding:
         valid = self._fctrl_fresh & np.all(np.isfinite(z), axis=1)
         return AidingResult(z=np.where(valid[:, None], z, 0.0), H=H, R=R, valid=valid, cross_cov=cross)
 
+    def _residual_compiled(self, ctx: StepContext) -> AidingResult:
+        """:meth:`residual` by the compiled kernel (:func:`navbench_vehicle_dynamics._kernels.residual`)."""
+        nav, imu, jac = ctx.nav, ctx.imu, self._jac
+        n = nav.n_runs
+        z = np.empty((n, 6))
+        H = {name: np.empty((n, 6, 3)) for name in ("vel", "att", "bias_acc", "bias_gyro", "omega")}
+        R = np.empty((n, 6, 6))
+        cross = {"vel": np.empty((n, 3, 6)), "att": np.empty((n, 3, 6))} if self.cross_covariance else {}
+        m_vel, m_att = (cross["vel"], cross["att"]) if cross else (_NO_CROSS, _NO_CROSS)
+        model_var = self.settle_accel_var if ctx.time_s < self.settle_s else self.accel_model_var
+        f64 = np.ascontiguousarray
+        self._residual_kernel(
+            f64(nav.mat_eb, float), f64(nav.vel_e, float), self.current_e, f64(imu.omega_b, float),
+            f64(imu.specific_force_b, float), self.gravity_e, f64(self.omega_b, float), f64(self._f_v, float),
+            f64(jac["vv"], float), f64(jac["vR"], float), f64(jac["vw"], float), self.q_acc, self.q_gyro, self.dt,
+            model_var, self.cross_covariance, z, H["vel"], H["att"], H["bias_acc"], H["bias_gyro"], H["omega"], R,
+            m_vel, m_att)
+        valid = self._fctrl_fresh & np.all(np.isfinite(z), axis=1)
+        return AidingResult(z=np.where(valid[:, None], z, 0.0), H=H, R=R, valid=valid, cross_cov=cross)
+
     def correct(self, dx: dict[str, np.ndarray], ctx: StepContext) -> None:
         self.omega_b = self.omega_b - dx["omega"]
         if self.estimate_current:
@@ -357,3 +388,15 @@ class VehicleDynamicsAiding:
             err = self.current_e[:, :2] - truth.current_e[index, :2]
             out["vd_current_err_n"], out["vd_current_err_e"] = err[:, 0], err[:, 1]
         return out
+
+
+_NO_CROSS = np.zeros((1, 3, 6))  # the kernel's M arguments when the cross-covariance is off (never written)
+
+
+def _residual_kernel():
+    """The compiled residual (:func:`navbench_vehicle_dynamics._kernels.residual`), or None without numba."""
+    try:
+        from navbench_vehicle_dynamics._kernels import residual
+    except ImportError:
+        return None
+    return residual
