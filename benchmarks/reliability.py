@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import fcntl
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -165,19 +166,26 @@ def sigkill_then_resume(cwd: Path) -> subprocess.CompletedProcess:
 
 
 def ctrl_c(cwd: Path) -> subprocess.CompletedProcess:
-    # 24 runs (12 units of 2): the work left after the first chunk file (what the loop below waits for) must outlast
-    # the polling, even where the kernels are compiled or cached fast; with 8 runs a quick machine finished first.
-    write(cwd / "m.toml", MATRIX.replace("runs = 4", "runs = 24"))
+    """SIGINT once the first work unit's result is on disk. The interrupt must land mid-matrix: a matrix that ends
+    before the first chunk file is seen (a fast machine, warm caches) is rerun with four times the runs, from a
+    clean store, rather than reported as an uninterrupted exit 0."""
     env = dict(os.environ, PYTHONPATH=str(cwd), NAVBENCH_CACHE_DIR=str(cwd.parent / "cache"))
-    proc = subprocess.Popen([sys.executable, "-m", "navbench.cli", "matrix", "m.toml", "--out", "store",
-                             "--workers", "1", "--quiet"], cwd=cwd, env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 120
-    while time.time() < deadline and not list((cwd / "store" / "cells").rglob("chunk-*.nc")):
-        time.sleep(0.2)
-    proc.send_signal(signal.SIGINT)
-    out, err = proc.communicate()
-    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+    for runs in (24, 96, 384):
+        shutil.rmtree(cwd / "store", ignore_errors=True)
+        write(cwd / "m.toml", MATRIX.replace("runs = 4", f"runs = {runs}"))
+        proc = subprocess.Popen([sys.executable, "-m", "navbench.cli", "matrix", "m.toml", "--out", "store",
+                                 "--workers", "1", "--quiet"], cwd=cwd, env=env, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+        deadline = time.time() + 300
+        while (proc.poll() is None and time.time() < deadline
+               and not list((cwd / "store" / "cells").rglob("chunk-*.nc"))):
+            time.sleep(0.02)
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            out, err = proc.communicate()
+            return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+        proc.communicate()  # finished before the interrupt could land: more runs
+    raise RuntimeError("the matrix finished before SIGINT could be sent, even with 384 runs")
 
 
 def resumes_after_interrupt(cwd: Path, result) -> str | None:
