@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import fcntl
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -167,29 +166,22 @@ def sigkill_then_resume(cwd: Path) -> subprocess.CompletedProcess:
 
 def ctrl_c(cwd: Path) -> subprocess.CompletedProcess:
     """SIGINT once the first work unit's result is on disk, to a matrix started with SIGINT's default disposition
-    (what a terminal gives). The interrupt must land mid-matrix: a matrix that ends before the first chunk file is
-    seen (a fast machine, warm caches) is rerun with four times the runs, from a clean store, rather than reported
-    as an uninterrupted exit 0."""
+    (what a terminal gives: a job started in the background of a non-interactive shell, as some CI runners do,
+    inherits SIGINT ignored, and Python then installs no KeyboardInterrupt handler at all)."""
+    write(cwd / "m.toml", MATRIX.replace("runs = 4", "runs = 8"))
     env = dict(os.environ, PYTHONPATH=str(cwd), NAVBENCH_CACHE_DIR=str(cwd.parent / "cache"))
-    for runs in (24, 96, 384):
-        shutil.rmtree(cwd / "store", ignore_errors=True)
-        write(cwd / "m.toml", MATRIX.replace("runs = 4", f"runs = {runs}"))
-        # SIGINT as at a terminal: a job started in the background of a non-interactive shell (nohup, `cmd &`, some
-        # CI runners) inherits SIGINT ignored, and Python then installs no KeyboardInterrupt handler at all.
-        proc = subprocess.Popen([sys.executable, "-m", "navbench.cli", "matrix", "m.toml", "--out", "store",
-                                 "--workers", "1", "--quiet"], cwd=cwd, env=env, stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, text=True,
-                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-        deadline = time.time() + 300
-        while (proc.poll() is None and time.time() < deadline
-               and not list((cwd / "store" / "cells").rglob("chunk-*.nc"))):
-            time.sleep(0.02)
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-            out, err = proc.communicate()
-            return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
-        proc.communicate()  # finished before the interrupt could land: more runs
-    raise RuntimeError("the matrix finished before SIGINT could be sent, even with 384 runs")
+    proc = subprocess.Popen([sys.executable, "-m", "navbench.cli", "matrix", "m.toml", "--out", "store",
+                             "--workers", "1", "--quiet"], cwd=cwd, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    deadline = time.time() + 120
+    while (proc.poll() is None and time.time() < deadline
+           and not list((cwd / "store" / "cells").rglob("chunk-*.nc"))):
+        time.sleep(0.05)
+    if proc.poll() is None:  # a matrix that finished first keeps its exit code: the case then says so
+        proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate()
+    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
 
 
 def resumes_after_interrupt(cwd: Path, result) -> str | None:

@@ -1,4 +1,4 @@
-"""Shared helpers of the navigation-level tests: short variants of the paper scenario."""
+"""Shared helpers of the navigation-level tests: short variants of the paper scenario, and a failing plugin."""
 
 from __future__ import annotations
 
@@ -47,3 +47,29 @@ def paper_scenario(duration_s: float | None = None, name: str | None = None, **s
         raw["sensors"][sensor][key] = value
     registry = load_registry()
     return resolve_scenario(raw, registry), registry
+
+
+#: A plugin module (write it to a file on sys.path) whose aiding source raises on its first residual, with the
+#: strategy ``boom`` that uses it: the failure-isolation tests of ``navbench matrix`` and ``navbench run``.
+FAILING_PLUGIN = '''
+"""A test plugin whose aiding source raises on its first residual."""
+from navbench import hookimpl
+
+
+class ExplodingAiding:
+    """Aiding source that raises (failure-isolation test)."""
+
+    extra_states = ()
+
+    def __init__(self, setup, name="exploding"):
+        self.name = name
+
+    def residual(self, ctx):
+        raise RuntimeError("the exploding aiding source exploded")
+
+
+@hookimpl
+def navbench_register(registry):
+    registry.add("aiding", "exploding", ExplodingAiding)
+    registry.add("strategy", "boom", {"description": "fails", "aiding": [{"id": "usbl_tight"}, {"id": "exploding"}]})
+'''

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from short_scenarios import TINY_SCENARIO
+from short_scenarios import FAILING_PLUGIN, TINY_SCENARIO
 
 from navbench.errors import ConfigError, NavbenchError
 from navbench.plugins import load_registry
@@ -319,30 +319,6 @@ def test_sigkill_then_resume_finishes_identically(tmp_path, registry):
 
 
 # -- failure isolation -----------------------------------------------------------------------------------------------
-
-FAILING_PLUGIN = '''
-"""A test plugin whose aiding source raises on its first residual."""
-from navbench import hookimpl
-
-
-class ExplodingAiding:
-    """Aiding source that raises (failure-isolation test)."""
-
-    extra_states = ()
-
-    def __init__(self, setup, name="exploding"):
-        self.name = name
-
-    def residual(self, ctx):
-        raise RuntimeError("the exploding aiding source exploded")
-
-
-@hookimpl
-def navbench_register(registry):
-    registry.add("aiding", "exploding", ExplodingAiding)
-    registry.add("strategy", "boom", {"description": "fails", "aiding": [{"id": "usbl_tight"}, {"id": "exploding"}]})
-'''
-
 
 @pytest.mark.parametrize("workers", ["1", "2"])
 def test_failing_plugin_fails_its_cell_only(tmp_path, workers):

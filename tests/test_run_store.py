@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from short_scenarios import TINY_SCENARIO
+from short_scenarios import FAILING_PLUGIN, TINY_SCENARIO
 
 from navbench.cli import main
 from navbench.errors import ConfigError
@@ -149,27 +149,6 @@ def test_bad_input_writes_nothing(stores, capsys, tmp_path):
                        str(old), "--overwrite")
     assert code == 2 and "is not a navbench result store" in err
     assert snapshot(old) == {"unaided.nc": b"keep me"}
-
-
-FAILING_PLUGIN = '''
-import navbench
-
-
-class ExplodingAiding:
-    extra_states = ()
-
-    def __init__(self, setup, name="exploding"):
-        self.name = name
-
-    def residual(self, ctx):
-        raise RuntimeError("the exploding aiding source exploded")
-
-
-@navbench.hookimpl
-def navbench_register(registry):
-    registry.add("aiding", "exploding", ExplodingAiding)
-    registry.add("strategy", "boom", {"description": "fails", "aiding": [{"id": "usbl_tight"}, {"id": "exploding"}]})
-'''
 
 
 def test_a_strategy_that_raises_is_one_line_with_the_code_for_bugs(stores, tmp_path):

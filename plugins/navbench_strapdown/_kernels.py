@@ -34,6 +34,25 @@ def _coefficients(s, series_limit):
 
 
 @njit(**_JIT)
+def _rodrigues(rot, x, y, z, s, a, b):
+    """``rot ← (1 − b s) I + a [ξ×] + b ξξᵀ`` for ξ = (x, y, z), s = |ξ|² and its coefficients a, b (paper eq. 7,
+    assembled as :func:`navbench.estimation.so3.exp_so3` does)."""
+    xi = (x, y, z)
+    diag = 1.0 - b * s
+    for i in range(3):
+        for j in range(3):
+            rot[i, j] = (b * xi[i]) * xi[j]
+        rot[i, i] += diag
+    ax, ay, az = a * x, a * y, a * z
+    rot[0, 1] -= az
+    rot[0, 2] += ay
+    rot[1, 0] += az
+    rot[1, 2] -= ax
+    rot[2, 0] -= ay
+    rot[2, 1] += ax
+
+
+@njit(**_JIT)
 def propagate(dtheta, dvel, bias_gyro, bias_acc, pos0, vel0, mat0, coning, sculling, position, s_weights, h, T,
               gravity, exact_rotation, series_limit, pos, vel, mat, omega, force):
     """One moderate cycle for every run: raw increments ``dtheta, dvel (N, K, 3)``, biases (N, 3), the cycle-start
@@ -117,19 +136,7 @@ def propagate(dtheta, dvel, bias_gyro, bias_acc, pos0, vel0, mat0, coning, scull
                 dr_e += mat0[n, i, k] * dr[k]
             vel[n, i] = vel0[n, i] + dv_e + gravity[i] * T
             pos[n, i] = pos0[n, i] + vel0[n, i] * T + (0.5 * T * T) * gravity[i] + dr_e
-        # Rodrigues (eq. 7): (1 − b θ²) I + a [φ×] + b φ φᵀ.
-        diag = 1.0 - cb0 * phi_sq
-        for i in range(3):
-            for j in range(3):
-                rot[i, j] = (cb0 * phi[i]) * phi[j]
-            rot[i, i] += diag
-        ax, ay, az = ca0 * phi[0], ca0 * phi[1], ca0 * phi[2]
-        rot[0, 1] -= az
-        rot[0, 2] += ay
-        rot[1, 0] += az
-        rot[1, 2] -= ax
-        rot[2, 0] -= ay
-        rot[2, 1] += ax
+        _rodrigues(rot, phi[0], phi[1], phi[2], phi_sq, ca0, cb0)
         for i in range(3):
             for j in range(3):
                 acc = 0.0
@@ -176,19 +183,7 @@ def correct(pos, vel, mat, bias_acc, bias_gyro, d_pos, d_vel, d_att, d_bias_acc,
         else:
             a = math.sin(theta) / theta
             b = (1.0 - math.cos(theta)) / (theta * theta)
-        xi = (x, y, z)
-        diag = 1.0 - b * s
-        for i in range(3):
-            for j in range(3):
-                rot[i, j] = (b * xi[i]) * xi[j]
-            rot[i, i] += diag
-        ax, ay, az = a * x, a * y, a * z
-        rot[0, 1] -= az
-        rot[0, 2] += ay
-        rot[1, 0] += az
-        rot[1, 2] -= ax
-        rot[2, 0] -= ay
-        rot[2, 1] += ax
+        _rodrigues(rot, x, y, z, s, a, b)
         for i in range(3):
             for j in range(3):
                 acc = 0.0
