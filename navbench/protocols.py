@@ -210,6 +210,12 @@ class Plant(Protocol):
     ``factory(perturbation=level, streams=streams)`` (one perturbed parameter set per run of ``streams``, what an
     embedded-model aiding source builds; a level the plant does not know raises ``ValueError``), and, on the
     factory itself, :meth:`mission_type` and :meth:`fly`, which generate the scenario's truth.
+
+    Optional, for speed (nothing requires them; a plain-numpy plant works everywhere): ``accelerations_and_jacobians``
+    (analytic Jacobians; the VD source takes central differences otherwise) and ``held_input_rk4``, a callable or
+    None: one RK4 step ``(omega_b, vel_free_b, vel_held_b, mat_eb, fctrl, dt) -> (omega_b, vel_free_b)`` of
+    ``ω̇ = f_ω(v_held, ω)``, ``v̇_free = f_v(v_free, ω)`` with R and f_ctrl held, in one compiled call, equal to the
+    VD source's numpy RK4 on :meth:`accelerations` (``navbench_infante`` offers both).
     """
 
     @staticmethod

@@ -48,7 +48,7 @@ class RunStreams:
         """Standard normal draws ``(N, *shape)``: run ``i`` gets the same numbers whatever batch it is in."""
         out = np.empty((self.n_runs, *shape))
         for pos, gen in enumerate(self.generators(stream)):
-            out[pos] = gen.standard_normal(shape)
+            gen.standard_normal(shape, out=out[pos])  # in place: the same draws, no temporary and copy per run
         return out
 
     def subset(self, positions) -> RunStreams:

@@ -784,3 +784,32 @@ def test_numba_broadcast_blocks_match_their_copies():
                          cross_cov=res.cross_cov)
     with pytest.raises(ValueError, match="shape"):
         ekf.update(wrong)
+
+
+def test_nees_against_the_explicit_inverse(backend):
+    """``ekf.nees(dx)`` = dxᵀ P⁻¹ dx per run against scipy's inverse of each P (an independent formula), on SPD
+    matrices of condition 1e6 (realistic: variances span ~1e-10 to 1e2 in the filter) and on an indefinite and a
+    singular P (the numba backend then leaves Cholesky for LU, as np.linalg.solve: the same number, not NaN; the
+    singular one is not finite, and no exception). Diverged runs give NaN. Tolerance: the explicit inverse of a
+    condition-1e6 matrix is good to ~1e-10 relative. P is read, not changed."""
+    from scipy.linalg import inv
+
+    rng = np.random.default_rng(11)
+    n_runs, n = 9, LAYOUT18.size
+    P = random_spd(rng, n_runs, n, cond=1e6)
+    P[1] = P[1] - 1.5 * np.eye(n) * np.linalg.eigvalsh(P[1])[0]  # indefinite: one eigenvalue −0.5·λmin
+    flat = np.diag(np.r_[np.ones(n - 1), 0.0])
+    P[2] = flat  # singular
+    ekf = ErrorStateEKF(LAYOUT18, P.copy(), pd_check_every=0)
+    ekf.diverged[:] = False  # the constructor's PD check flags the two on purpose; the NEES must not care
+    ekf.diverged[4] = True
+    dx = rng.normal(size=(n_runs, n))
+    P = ekf.P.copy()  # as the filter holds it (symmetrised)
+    got = ekf.nees(dx)
+    assert np.isnan(got[4])
+    for r in (0, 1, 3, 5, 6, 7, 8):
+        want = dx[r] @ inv(P[r]) @ dx[r]
+        assert abs(got[r] - want) <= 1e-9 * abs(want), (r, got[r], want)
+    assert got[1] < 0.0 or got[1] > 0.0  # the indefinite one: a finite number, whatever its sign
+    assert not np.isfinite(got[2])
+    np.testing.assert_array_equal(ekf.P, P)  # read only

@@ -162,3 +162,29 @@ def test_vd_source_propagates_alike_on_both_backends():
         results[backend] = (source.omega_b, source.vel_vd_b, source._f_v, model.F[("omega", "att")])
     for got, want in zip(results["numba"], results["numpy"]):
         np.testing.assert_allclose(got, want, rtol=1e-11, atol=1e-11 * np.max(np.abs(want)))
+
+
+@pytest.mark.parametrize("n", [1, 5, 150])
+@pytest.mark.parametrize("level", [0, 2])
+def test_held_input_rk4_is_the_vd_sources_rk4(n, level):
+    """The one-call compiled RK4 step (``held_input_rk4``) against the VD source's numpy RK4 (four stacked
+    ``accelerations`` calls): the same bits on the compiled plant (same operations, same order), and within the
+    kernel tolerance of the numpy plant. The numpy plant offers none (its users take the numpy RK4)."""
+    from types import SimpleNamespace
+
+    from navbench_vehicle_dynamics.aiding import VehicleDynamicsAiding
+
+    compiled, reference = _plants(n, level)
+    assert reference.held_input_rk4 is None
+    vel_held, omega, mat, fctrl = _states(n, seed=7 * n + level)
+    vel_free = vel_held + 0.05 * np.random.default_rng(n).standard_normal((n, 3))
+    dt = 0.02
+    got = compiled.held_input_rk4(omega, vel_free, vel_held, mat, fctrl, dt)
+    same_backend = VehicleDynamicsAiding._rk4(SimpleNamespace(plant=compiled), omega, vel_free, vel_held, mat, fctrl,
+                                              dt)
+    numpy_backend = VehicleDynamicsAiding._rk4(SimpleNamespace(plant=reference), omega, vel_free, vel_held, mat,
+                                               fctrl, dt)
+    for g, s, r, name in zip(got, same_backend, numpy_backend, ("omega", "vel_free")):
+        np.testing.assert_array_equal(g, s, err_msg=name)
+        _assert_close(g, r, name)
+        assert not np.allclose(g, {"omega": omega, "vel_free": vel_free}[name], rtol=0, atol=1e-9), "no step taken"

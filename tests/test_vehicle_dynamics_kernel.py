@@ -41,3 +41,37 @@ def test_backend_is_checked():
     kit = make_context(n_runs=2, duration_s=4.0)
     with pytest.raises(ConfigError, match=r"^aiding.vehicle_dynamics.backend = 'gpu'"):
         VehicleDynamicsAiding(setup=kit.setup(), backend="gpu")
+
+
+@pytest.mark.parametrize("params", [{}, {"estimate_current": True}], ids=["paper", "current-state"])
+def test_compiled_propagation_equals_the_numpy_reference(params):
+    """``propagate`` with the compiled pieces (the plant's one-call RK4, the F-row kernel) against the numpy
+    reference (``backend = "numpy"``: four ``accelerations`` calls, batched matmuls), over a few steps from the same
+    start: ω̂ and the VD velocity bit for bit (the same plant evaluations in the same order), the F rows to the
+    rounding of their 3-term sums (entries up to ~10 s⁻¹·m/s; a wrong term is O(1))."""
+    kit = make_context(n_runs=7, duration_s=6.0)
+    k0 = 50
+    sources = {b: VehicleDynamicsAiding(setup=kit.setup(), **params, backend=b) for b in ("numpy", "numba")}
+    for src in sources.values():
+        src.initial_covariance(kit.step_context(k0 - 1, _layout_of(src)).nav)
+    for k in range(k0, k0 + 3):
+        models = {}
+        for b, src in sources.items():
+            ctx = kit.step_context(k, _layout_of(src))
+            models[b] = src.propagate(ctx)
+            src.correct({name: np.zeros((kit.n_runs, size)) for name, size in src.extra_states}, ctx)
+        ref, com = models["numpy"], models["numba"]
+        np.testing.assert_array_equal(sources["numba"].omega_b, sources["numpy"].omega_b)
+        np.testing.assert_array_equal(sources["numba"].vel_vd_b, sources["numpy"].vel_vd_b)
+        assert set(com.F) == set(ref.F) and set(com.G) == set(ref.G)
+        for key in ref.F:
+            r = np.asarray(ref.F[key])
+            np.testing.assert_allclose(com.F[key], r, rtol=0, atol=1e-12 * max(1.0, float(np.max(np.abs(r)))),
+                                       err_msg=str(key))
+        assert np.max(np.abs(ref.F[("omega", "att")])) > 1e-3  # a live test: the rows are not all zero
+
+
+def _layout_of(src):
+    from navbench.protocols import ErrorLayout
+
+    return ErrorLayout().extended(src.extra_states)

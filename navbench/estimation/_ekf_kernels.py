@@ -587,6 +587,76 @@ def groups_to_runs(P_g, P):
                 P[r, i, j] = P_g[g, i, j, lane]
 
 
+@njit(cache=True, nogil=True, error_model="numpy")  # IEEE division: a zero pivot gives inf/NaN, not an exception
+def nees(P, dx, ok, out):
+    """``out[r] = dx[r]ᵀ P[r]⁻¹ dx[r]`` for the runs with ``ok[r]`` (the others untouched); P (N, n, n), dx (N, n).
+
+    By Cholesky, ``P = L Lᵀ`` and ``NEES = |L⁻¹ dx|²`` (one forward solve: ~n³/6 multiply-adds, a sixth of the
+    LU solve ``np.linalg.solve`` does); a P that is not positive definite (a run the periodic PD check has not yet
+    flagged) takes the LU solve with partial pivoting instead, which is what the numpy path computes, so that run's
+    NEES is the same number to rounding (possibly negative), never a failed Cholesky's NaN; a singular P gives NaN
+    or inf.
+    """
+    n_runs, n = dx.shape
+    a = np.empty((n, n))
+    y = np.empty(n)
+    for r in range(n_runs):
+        if not ok[r]:
+            continue
+        pd = True
+        for j in range(n):  # L, column by column, in a's lower triangle
+            d = P[r, j, j]
+            for k in range(j):
+                d -= a[j, k] * a[j, k]
+            if not d > 0.0:
+                pd = False
+                break
+            ljj = np.sqrt(d)
+            a[j, j] = ljj
+            for i in range(j + 1, n):
+                t = P[r, i, j]
+                for k in range(j):
+                    t -= a[i, k] * a[j, k]
+                a[i, j] = t / ljj
+        if pd:
+            q = 0.0
+            for i in range(n):  # y = L⁻¹ dx
+                t = dx[r, i]
+                for k in range(i):
+                    t -= a[i, k] * y[k]
+                y[i] = t / a[i, i]
+                q += y[i] * y[i]
+            out[r] = q
+            continue
+        for i in range(n):  # LU with partial pivoting of P, dx carried along
+            y[i] = dx[r, i]
+            for j in range(n):
+                a[i, j] = P[r, i, j]
+        for k in range(n):
+            p = k
+            for i in range(k + 1, n):
+                if abs(a[i, k]) > abs(a[p, k]):
+                    p = i
+            if p != k:
+                for j in range(n):
+                    a[k, j], a[p, j] = a[p, j], a[k, j]
+                y[k], y[p] = y[p], y[k]
+            for i in range(k + 1, n):
+                f = a[i, k] / a[k, k]
+                for j in range(k + 1, n):
+                    a[i, j] -= f * a[k, j]
+                y[i] -= f * y[k]
+        for i in range(n - 1, -1, -1):  # back substitution: y ← P⁻¹ dx
+            t = y[i]
+            for j in range(i + 1, n):
+                t -= a[i, j] * y[j]
+            y[i] = t / a[i, i]
+        q = 0.0
+        for i in range(n):
+            q += dx[r, i] * y[i]
+        out[r] = q
+
+
 @njit(**_JIT)
 def _pack_block(pack, start, n_rows, n_cols, n_runs, block, psd):
     """One block into its slot of a runs-last pack, ``pack[start + e, run] = block[run].ravel()[e]`` (an unbatched

@@ -607,6 +607,21 @@ class _UpdatePlan:
         return args, UpdateStats(innovation=nu, S=S, nis=nis, applied=applied, gated=gated)
 
 
+def _nees_numpy(P: np.ndarray, dx: np.ndarray) -> np.ndarray:
+    """``dxᵀ P⁻¹ dx`` per run by ``np.linalg.solve`` (P (N, n, n), dx (N, n)); a singular P gives NaN for its run
+    (numpy raises for the whole batch: the runs are then solved one by one)."""
+    try:
+        return np.einsum("ni,ni->n", dx, np.linalg.solve(P, dx[..., None])[..., 0])
+    except np.linalg.LinAlgError:
+        out = np.full(len(dx), np.nan)
+        for r in range(len(dx)):
+            try:
+                out[r] = dx[r] @ np.linalg.solve(P[r], dx[r])
+            except np.linalg.LinAlgError:
+                pass
+        return out
+
+
 def _c_array(arr, dtype, ndim: int, shape: tuple[int, ...] | None = None) -> np.ndarray:
     """``arr`` as a C-contiguous, writable ``dtype`` array of ``ndim`` dimensions, broadcast to ``shape`` if given:
     one compiled signature per kernel. The common case (already so) is checked first: the general path costs
@@ -953,6 +968,26 @@ class ErrorStateEKF:
     def P(self, value) -> None:
         np.copyto(self._P, value)  # broadcasts; the filter keeps owning one C-contiguous array
         self._P_fresh, self._P_dirty = True, self._P_g is not None
+
+    def variances(self) -> np.ndarray:
+        """The diagonal of P ``(N, n)`` (a copy), read without handing P out (no copy back into the kernels' layout)."""
+        return np.diagonal(self._read_P(), axis1=1, axis2=2).copy()
+
+    def nees(self, dx: np.ndarray) -> np.ndarray:
+        """``dxᵀ P⁻¹ dx`` per run ``(N,)`` for an error ``dx (N, n)`` in the layout's order (estimate − truth): the
+        normalised estimation error squared; NaN for diverged runs and for a singular P (never an exception).
+        numba backend: one Cholesky per run (:func:`._ekf_kernels.nees`); numpy: ``np.linalg.solve``. They agree
+        to rounding."""
+        out = np.full(self.n_runs, np.nan)
+        ok = ~self.diverged
+        if not ok.any():
+            return out
+        P = self._read_P()
+        if self._kernels is not None:
+            self._kernels.nees(P, np.ascontiguousarray(dx, dtype=float), ok, out)
+        else:
+            out[ok] = _nees_numpy(P[ok], dx[ok])
+        return out
 
     def _read_P(self) -> np.ndarray:
         """The runs-first P for reading inside the filter (not marked as handed out)."""

@@ -282,16 +282,11 @@ class NavigationSystem:
             arrays["euler_err"][:, j] = so3.angle_wrap(
                 so3.euler_from_mat(self.nav.mat_eb) - so3.euler_from_mat(truth.mat_eb[i_imu])
             )
-            P = self.ekf.P
-            diag = np.sqrt(np.clip(np.diagonal(P, axis1=1, axis2=2), 0.0, None))
+            diag = np.sqrt(np.clip(self.ekf.variances(), 0.0, None))
             arrays["pos_sd"][:, j] = diag[:, 0:3]
             arrays["vel_sd"][:, j] = diag[:, 3:6]
             arrays["att_sd"][:, j] = diag[:, 6:9]
-            dx = np.concatenate([err[name] for name in layout.names], axis=1)
-            ok = ~self.ekf.diverged
-            if np.any(ok):
-                sol = np.linalg.solve(P[ok], dx[ok][..., None])[..., 0]
-                arrays["nees"][ok, j] = np.einsum("ni,ni->n", dx[ok], sol)
+            arrays["nees"][:, j] = self.ekf.nees(np.concatenate([err[name] for name in layout.names], axis=1))
             for src in self.sources:
                 for name, value in getattr(src, "diagnostics", lambda _t, _i: {})(truth, i_imu).items():
                     if name not in diagnostics:

@@ -357,3 +357,63 @@ def run(tables: PlantTables, order: int, apply_minv: bool, vel, omega, mat, fctr
              t.val_dof, t.val_coef, t.jac_row, t.jac_dof, t.jac_var, t.jac_coef, t.n_state_entries, t.dtau_dg,
              t.speed_per_rate, t.ct1, t.eps_den, t.strip_powers, t.c_cross, t.plan_col, t.plan_dof, t.plan_src,
              t.plan_sign, t.n_value_plan, t.minv, out)
+
+
+@njit(**_JIT)
+def held_input_rk4(dt, omega, vel_free, vel_held, mat, fctrl, t_mono_f, t_mono_deg, n_value_monos, t_val_row,
+                   t_val_dof, t_val_coef, t_jac_row, t_jac_dof, t_jac_var, t_jac_coef, n_state_entries, t_dtau_dg,
+                   t_k, ct1, eps_den, t_pow, t_c_cross, t_plan_col, t_plan_dof, t_plan_src, t_plan_sign,
+                   n_value_plan, t_minv, omega_out, vel_out):  # fmt: skip
+    """One RK4 step of ``dt`` of ``ω̇ = f_ω(v_held, ω)`` and ``v̇_free = f_v(v_free, ω)`` (R, f_ctrl held), into
+    ``omega_out, vel_out`` (N, 3): the four stages' plant evaluations (two leading evaluations each, as the numpy
+    reference stacks them) and the RK4 sums in one call.
+
+    omega, vel_free, vel_held (N, 3) · mat (1, N, 3, 3) · fctrl (1, N, 5), float64 C-contiguous. The stage inputs and
+    the weighted sum are the reference's operations in its order (``ω + (½dt)·k``, ``(dt/6)·(((k₁ + 2k₂) + 2k₃) +
+    k₄)``), and the plant evaluation is :func:`evaluate`'s, so the result has the bits of the reference
+    ``navbench_vehicle_dynamics.aiding.VehicleDynamicsAiding._rk4`` on this backend.
+    """
+    n = omega.shape[0]
+    vel2 = np.empty((2, n, 3))  # the stage's (v_held, v_free): the two leading evaluations
+    w1 = np.empty((1, n, 3))  # the stage's ω, shared by both (broadcast, as the reference's stacked [ω, ω])
+    q = np.empty((2, n, 6, 1))
+    k_w = np.empty((4, n, 3))
+    k_v = np.empty((4, n, 3))
+    for r in range(n):
+        for c in range(3):
+            vel2[0, r, c] = vel_held[r, c]
+            vel2[1, r, c] = vel_free[r, c]
+            w1[0, r, c] = omega[r, c]
+    half = 0.5 * dt
+    for stage in range(4):
+        if stage > 0:
+            h = dt if stage == 3 else half
+            for r in range(n):
+                for c in range(3):
+                    w1[0, r, c] = omega[r, c] + h * k_w[stage - 1, r, c]
+                    vel2[1, r, c] = vel_free[r, c] + h * k_v[stage - 1, r, c]
+        evaluate(0, True, vel2, w1, mat, fctrl, t_mono_f, t_mono_deg, n_value_monos, t_val_row, t_val_dof,
+                 t_val_coef, t_jac_row, t_jac_dof, t_jac_var, t_jac_coef, n_state_entries, t_dtau_dg, t_k, ct1,
+                 eps_den, t_pow, t_c_cross, t_plan_col, t_plan_dof, t_plan_src, t_plan_sign, n_value_plan, t_minv,
+                 q)  # fmt: skip
+        for r in range(n):
+            for c in range(3):
+                k_w[stage, r, c] = q[0, r, 3 + c, 0]  # f_ω at (v_held, ω)
+                k_v[stage, r, c] = q[1, r, c, 0]  # f_v at (v_free, ω)
+    sixth = dt / 6
+    for r in range(n):
+        for c in range(3):
+            omega_out[r, c] = omega[r, c] + sixth * (k_w[0, r, c] + 2 * k_w[1, r, c] + 2 * k_w[2, r, c]
+                                                     + k_w[3, r, c])  # fmt: skip
+            vel_out[r, c] = vel_free[r, c] + sixth * (k_v[0, r, c] + 2 * k_v[1, r, c] + 2 * k_v[2, r, c]
+                                                      + k_v[3, r, c])  # fmt: skip
+
+
+def run_held_input_rk4(tables: PlantTables, dt: float, omega, vel_free, vel_held, mat, fctrl, omega_out,
+                       vel_out) -> None:
+    """:func:`held_input_rk4` with the tables unpacked (inputs as it documents)."""
+    t = tables
+    held_input_rk4(dt, omega, vel_free, vel_held, mat, fctrl, t.mono_factors, t.mono_degree, t.n_value_monos,
+                   t.val_row, t.val_dof, t.val_coef, t.jac_row, t.jac_dof, t.jac_var, t.jac_coef, t.n_state_entries,
+                   t.dtau_dg, t.speed_per_rate, t.ct1, t.eps_den, t.strip_powers, t.c_cross, t.plan_col, t.plan_dof,
+                   t.plan_src, t.plan_sign, t.n_value_plan, t.minv, omega_out, vel_out)

@@ -551,13 +551,17 @@ class InfanteDynamics:
         self._backend = _resolve_backend(value)
         self._kernel_tables = None  # packed on the first compiled evaluation
 
+    def _tables(self):
+        """The compiled kernels' copy of this plant's tables (:func:`navbench_infante._kernels.pack`), made once."""
+        if self._kernel_tables is None:
+            self._kernel_tables = _KERNELS[0].pack(self, (_ONE, _U, _P, _DB2, _UEPS, _PROP, _GX, _N_AUG),
+                                                   _JAC_STATE + _JAC_FINS)
+        return self._kernel_tables
+
     def _evaluate_compiled(self, vel_b, omega_b, mat_eb, fctrl, order: int, apply_minv: bool = True) -> np.ndarray:
         """:meth:`_evaluate` by the compiled kernel: (…, N, 6, X), or (order 0) (…, N, 6), q̇ if ``apply_minv``
         else τ − C q. Inputs with fewer leading axes than the others (a shared R or f_ctrl) are not copied."""
-        kernels = _KERNELS[0]
-        if self._kernel_tables is None:
-            self._kernel_tables = kernels.pack(self, (_ONE, _U, _P, _DB2, _UEPS, _PROP, _GX, _N_AUG),
-                                               _JAC_STATE + _JAC_FINS)
+        kernels, tables = _KERNELS[0], self._tables()
         # (Plain Python below: at N ~ 100 the numpy helpers' ~1-2 µs per call would be a sizeable part of the cost.)
         args = [x if type(x) is np.ndarray and x.dtype == np.float64 else np.asarray(x, dtype=float)
                 for x in (vel_b, omega_b, mat_eb, fctrl)]
@@ -574,7 +578,7 @@ class InfanteDynamics:
             args[i] = x if x.flags.c_contiguous else np.ascontiguousarray(x)
         n_cols = kernels.N_COLS[order]
         out = np.empty((n_lead, n, 6, n_cols))
-        kernels.run(self._kernel_tables, order, apply_minv, *args, out)
+        kernels.run(tables, order, apply_minv, *args, out)
         return out.reshape(*lead, n, 6) if order == 0 else out.reshape(*lead, n, 6, n_cols)
 
     @staticmethod
@@ -728,6 +732,27 @@ class InfanteDynamics:
         """
         qd = self.q_dot(vel_b, omega_b, mat_eb, fctrl)
         return qd[..., :3], qd[..., 3:]
+
+    @property
+    def held_input_rk4(self):
+        """The compiled RK4 step an embedded-model aiding source integrates, or None on the numpy backend.
+
+        A callable ``(omega_b, vel_free_b, vel_held_b, mat_eb, fctrl, dt) -> (omega_b, vel_free_b)``, all (N, ·):
+        one RK4 step of ``ω̇ = f_ω(v_held, ω)`` and ``v̇_free = f_v(v_free, ω)`` with R and f_ctrl held (the VD
+        source's ω̂ and its diagnostic velocity), in one kernel call instead of four stacked :meth:`accelerations`
+        calls and their glue. Same bits as that numpy formula on this backend (``tests/test_infante_kernels.py``).
+        """
+        return self._held_input_rk4 if self._backend == "numba" else None
+
+    def _held_input_rk4(self, omega_b, vel_free_b, vel_held_b, mat_eb, fctrl, dt):
+        kernels, tables = _KERNELS[0], self._tables()
+        f64 = np.ascontiguousarray
+        n = omega_b.shape[0]
+        omega_out, vel_out = np.empty((n, 3)), np.empty((n, 3))
+        kernels.run_held_input_rk4(tables, float(dt), f64(omega_b, float), f64(vel_free_b, float),
+                                   f64(vel_held_b, float), f64(mat_eb, float).reshape(1, n, 3, 3),
+                                   f64(fctrl, float).reshape(1, n, 5), omega_out, vel_out)
+        return omega_out, vel_out
 
     def linear_acceleration(self, vel_b, omega_b, mat_eb, fctrl) -> np.ndarray:
         """``f_v`` alone (N, 3) m/s² (rows 0–2 of ``M⁻¹``; τ is needed whole because ``M⁻¹`` couples the axes)."""

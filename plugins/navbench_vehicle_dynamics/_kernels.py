@@ -86,3 +86,21 @@ def residual(mat_eb, vel_e, current_e, omega_imu, force_b, gravity_e, omega_hat,
                     m_vel[n, i, 3 + j] = -q_acc * mat_eb[n, i, j]
                     m_att[n, i, j] = q_gyro * mat_eb[n, i, j]
                     m_att[n, i, 3 + j] = q_gyro * rsv
+
+
+@njit(**_JIT)
+def omega_rows(j_wv, j_wr, mat_eb, rel_e, f_wv, f_watt):
+    """The extra state's F rows (eq. 17) into ``f_wv, f_watt`` (N, 3, 3): ``F_ωv = J_ωv R̂ᵀ`` and ``F_ωλ = F_ωv
+    [rel_e×] + J_ωR``, with J (N, 3, 3) (any strides), R̂ = mat_eb (N, 3, 3), rel_e = v̂_e − Eĉ (N, 3); the products
+    in the numpy formula's grouping ``(J_ωv R̂ᵀ)[rel×]``, each 3-term sum in index order."""
+    for n in range(mat_eb.shape[0]):
+        sr = ((0.0, -rel_e[n, 2], rel_e[n, 1]), (rel_e[n, 2], 0.0, -rel_e[n, 0]),
+              (-rel_e[n, 1], rel_e[n, 0], 0.0))  # fmt: skip
+        for i in range(3):
+            for j in range(3):
+                f_wv[n, i, j] = j_wv[n, i, 0] * mat_eb[n, j, 0] + j_wv[n, i, 1] * mat_eb[n, j, 1] \
+                    + j_wv[n, i, 2] * mat_eb[n, j, 2]
+        for i in range(3):
+            for j in range(3):
+                f_watt[n, i, j] = (f_wv[n, i, 0] * sr[0][j] + f_wv[n, i, 1] * sr[1][j] + f_wv[n, i, 2] * sr[2][j]
+                                   + j_wr[n, i, j])  # fmt: skip

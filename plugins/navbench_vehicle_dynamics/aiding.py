@@ -169,6 +169,7 @@ class VehicleDynamicsAiding:
         #: How the residual is computed (not what): the compiled kernel or the numpy reference (the current-state
         #: variant always takes the numpy path).
         self._residual_kernel = _residual_kernel() if backend != "numpy" else None
+        self._omega_rows_kernel = _residual_kernel("omega_rows") if backend != "numpy" else None
         if backend == "numba" and self._residual_kernel is None:
             raise ConfigError("aiding.vehicle_dynamics.backend = 'numba': numba does not import here; use 'numpy'")
         setup.sensor(actuators, needed_by="aiding vehicle_dynamics (measured f_ctrl)")
@@ -184,6 +185,8 @@ class VehicleDynamicsAiding:
             self.plant = setup.registry.create("plant", plant_id, perturbation=level, streams=setup.streams)
         except (TypeError, ValueError) as exc:  # the plant's own rule for levels (infante: int 0–3 or σ in [0, 0.5])
             raise ConfigError(f"aiding.vehicle_dynamics.level = {level!r}: {exc}") from None
+        #: The plant's compiled RK4 of the step (None: this source's numpy ``_rk4``), off with ``backend = "numpy"``.
+        self._held_input_rk4 = getattr(self.plant, "held_input_rk4", None) if backend != "numpy" else None
         # M and R use the white-noise PSDs the filter's INS model uses ((m/s²)²·s, (rad/s)²·s = σ² dt_h), so that the
         # cross-covariance is consistent with the Qd of the prediction it pairs with.
         psd = setup.propagator.psd
@@ -248,19 +251,24 @@ class VehicleDynamicsAiding:
         if self._jac is None:  # first step: linearise at the start point
             self._f_v, _, self._jac = plant_jacobians(self.plant, vel_b0, self.omega_b, mat0, fctrl)
         jac, rows_mat = self._jac, mat0
-        # RK4 of the perturbed model over the step: ω̂ (used by the filter) and the VD-only velocity (diagnostic).
-        self.omega_b, self.vel_vd_b = self._rk4(self.omega_b, self.vel_vd_b, vel_b0, mat0, fctrl)
-        mat_be = np.swapaxes(rows_mat, 1, 2)
-        F = {
-            ("omega", "omega"): jac["ww"],
-            ("omega", "vel"): jac["wv"] @ mat_be,
-            ("omega", "att"): jac["wv"] @ mat_be @ so3.skew(rows_vel_e) + jac["wR"],
-        }
+        # RK4 of the perturbed model over the step: ω̂ (used by the filter) and the VD-only velocity (diagnostic); in
+        # one compiled call where the plant offers it (same bits as _rk4 on that plant's backend).
+        rk4 = self._held_input_rk4 or self._rk4
+        self.omega_b, self.vel_vd_b = rk4(self.omega_b, self.vel_vd_b, vel_b0, mat0, fctrl, self.dt)
+        if self._omega_rows_kernel is not None:
+            n = rows_mat.shape[0]
+            f_wv, f_watt = np.empty((n, 3, 3)), np.empty((n, 3, 3))
+            self._omega_rows_kernel(jac["wv"], jac["wR"], rows_mat, rows_vel_e, f_wv, f_watt)
+        else:
+            mat_be = np.swapaxes(rows_mat, 1, 2)
+            f_wv = jac["wv"] @ mat_be
+            f_watt = f_wv @ so3.skew(rows_vel_e) + jac["wR"]
+        F = {("omega", "omega"): jac["ww"], ("omega", "vel"): f_wv, ("omega", "att"): f_watt}
         G = {("omega", "vd_omega_model"): np.eye(3)}
         settling = ctx.time_s < self.settle_s
         psd = {"vd_omega_model": np.full(3, self.settle_omega_psd if settling else self.omega_model_psd)}
         if self.estimate_current:
-            F[("omega", "current")] = -jac["wv"] @ mat_be @ _E_HORIZONTAL
+            F[("omega", "current")] = -f_wv @ _E_HORIZONTAL
             G[("current", "current_walk")] = np.eye(2)
             psd["current_walk"] = np.full(2, self.current_walk_psd)
         # Linearise at the new a-priori estimate, for this step's residual and next step's F rows.
@@ -268,13 +276,13 @@ class VehicleDynamicsAiding:
         self._f_v, _, self._jac = plant_jacobians(self.plant, vel_r, self.omega_b, ctx.nav.mat_eb, fctrl)
         return ErrorModel(F=F, G=G, psd=psd)
 
-    def _rk4(self, omega, vel_vd, vel_b, mat, fctrl):
+    def _rk4(self, omega, vel_vd, vel_b, mat, fctrl, dt):
         """RK4 over one filter step: ω̇ = f_ω(ω, v̂_b, R̂, u) with v̂_b, R̂, u held; the VD velocity integrates f_v too.
 
         Both evaluations of a stage go to the plant as one stacked (2, N, ...) call: the filter's (v̂_b, ω) and the
-        diagnostic (v_VD, ω).
+        diagnostic (v_VD, ω). The reference of a plant's optional compiled ``held_input_rk4``
+        (:class:`navbench.protocols.Plant`).
         """
-        dt = self.dt
 
         def rates(w, v_vd):
             f_v, f_w = self.plant.accelerations(np.stack([vel_b, v_vd]), np.stack([w, w]), mat, fctrl)
@@ -393,10 +401,11 @@ class VehicleDynamicsAiding:
 _NO_CROSS = np.zeros((1, 3, 6))  # the kernel's M arguments when the cross-covariance is off (never written)
 
 
-def _residual_kernel():
-    """The compiled residual (:func:`navbench_vehicle_dynamics._kernels.residual`), or None without numba."""
+def _residual_kernel(name: str = "residual"):
+    """A compiled kernel of :mod:`navbench_vehicle_dynamics._kernels` (the residual, or ``omega_rows``: the extra
+    state's F rows), or None without numba."""
     try:
-        from navbench_vehicle_dynamics._kernels import residual
+        from navbench_vehicle_dynamics import _kernels
     except ImportError:
         return None
-    return residual
+    return getattr(_kernels, name)
