@@ -74,6 +74,25 @@ def test_compiled_correction_equals_the_numpy_reference(scale):
     np.testing.assert_allclose(compiled.mat_eb, reference.mat_eb, rtol=0, atol=1e-15 * 8)
 
 
+@pytest.mark.parametrize("rate_scale", [0.1, 30.0])
+def test_compiled_error_model_equals_the_numpy_reference(rate_scale):
+    """The error model's blocks (R̂ at mid-cycle, −R̂, −[(R̂f̂)×]) from the kernel against the numpy formulas: 3-term
+    sums in another order than matmul/einsum, rounding of |R| = 1 and |f| ~ 10 m/s² (a wrong sign or term is O(1));
+    the shared identity blocks and the PSDs are the same objects' values."""
+    compiled, reference = StrapdownINS(backend="numba"), StrapdownINS(backend="numpy")
+    nav, dtheta, dvel = _inputs(150, 2, seed=3, rate_scale=rate_scale)
+    nav_c, imu = compiled.propagate(nav, dtheta, dvel)
+    got, want = compiled.error_model(nav_c, imu), reference.error_model(nav_c, imu)
+    assert set(got.F) == set(want.F) and set(got.G) == set(want.G) and set(got.psd) == set(want.psd)
+    for blocks_c, blocks_r in ((got.F, want.F), (got.G, want.G)):
+        for key in blocks_r:
+            scale = max(1.0, float(np.max(np.abs(blocks_r[key]))))
+            np.testing.assert_allclose(blocks_c[key], blocks_r[key], rtol=0, atol=4e-16 * 3 * scale, err_msg=key)
+    assert np.max(np.abs(want.F[("vel", "att")])) > 5.0  # a live test: the specific force is there
+    for key in want.psd:
+        np.testing.assert_array_equal(got.psd[key], want.psd[key])
+
+
 def test_backend_is_checked():
     from navbench.errors import ConfigError
 

@@ -193,3 +193,25 @@ def correct(pos, vel, mat, bias_acc, bias_gyro, d_pos, d_vel, d_att, d_bias_acc,
         for i in range(3):
             for j in range(3):
                 mat[n, i, j] = out[i, j]
+
+
+@njit(**_JIT)
+def error_model_blocks(mat_eb, omega_b, force_b, dt, mat_mid, neg_mat, neg_force_x):
+    """The error model's per-run blocks (:meth:`navbench_strapdown.StrapdownINS.error_model`) into ``mat_mid``,
+    ``neg_mat``, ``neg_force_x`` (N, 3, 3): ``R̂_mid = R̂ − ½ R̂[α×]`` with ``α = ω̄ dt``, ``−R̂_mid`` and
+    ``−[(R̂_mid f̂)×]``; mat_eb (N, 3, 3), omega_b, force_b (N, 3). The numpy formulas, sums in index order."""
+    for n in range(mat_eb.shape[0]):
+        ax, ay, az = omega_b[n, 0] * dt, omega_b[n, 1] * dt, omega_b[n, 2] * dt
+        sa = ((0.0, -az, ay), (az, 0.0, -ax), (-ay, ax, 0.0))
+        for i in range(3):
+            for j in range(3):
+                prod = mat_eb[n, i, 0] * sa[0][j] + mat_eb[n, i, 1] * sa[1][j] + mat_eb[n, i, 2] * sa[2][j]
+                m = mat_eb[n, i, j] - 0.5 * prod
+                mat_mid[n, i, j] = m
+                neg_mat[n, i, j] = -m
+        fx = mat_mid[n, 0, 0] * force_b[n, 0] + mat_mid[n, 0, 1] * force_b[n, 1] + mat_mid[n, 0, 2] * force_b[n, 2]
+        fy = mat_mid[n, 1, 0] * force_b[n, 0] + mat_mid[n, 1, 1] * force_b[n, 1] + mat_mid[n, 1, 2] * force_b[n, 2]
+        fz = mat_mid[n, 2, 0] * force_b[n, 0] + mat_mid[n, 2, 1] * force_b[n, 1] + mat_mid[n, 2, 2] * force_b[n, 2]
+        neg_force_x[n, 0, 0], neg_force_x[n, 0, 1], neg_force_x[n, 0, 2] = 0.0, fz, -fy  # −[f×]
+        neg_force_x[n, 1, 0], neg_force_x[n, 1, 1], neg_force_x[n, 1, 2] = -fz, 0.0, fx
+        neg_force_x[n, 2, 0], neg_force_x[n, 2, 1], neg_force_x[n, 2, 2] = fy, -fx, 0.0

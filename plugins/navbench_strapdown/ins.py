@@ -214,13 +214,14 @@ def _bilinear_coefficients(n_steps: int, dt_high: float, corrections: bool) -> _
     )
 
 
-def _correct_kernel():
-    """The compiled correction (:func:`navbench_strapdown._kernels.correct`), or None without numba."""
+def _correct_kernel(name: str = "correct"):
+    """A compiled kernel of :mod:`navbench_strapdown._kernels` (the correction, or ``error_model_blocks``), or None
+    without numba."""
     try:
-        from navbench_strapdown._kernels import correct
+        from navbench_strapdown import _kernels
     except ImportError:
         return None
-    return correct
+    return getattr(_kernels, name)
 
 
 def _in_place_ok(nav: NavState) -> bool:
@@ -376,6 +377,7 @@ class StrapdownINS:
                               "out: numba when it imports)")
         self._kernel = _propagate_kernel() if backend in (None, "numba") else None
         self._correct_kernel = _correct_kernel() if self._kernel is not None else None
+        self._error_model_kernel = _correct_kernel("error_model_blocks") if self._kernel is not None else None
         if backend == "numba" and self._kernel is None:
             raise ConfigError("propagator.strapdown.backend = 'numba': numba does not import here; use 'numpy'")
         #: "numba" or "numpy": how :meth:`propagate` computes.
@@ -525,11 +527,18 @@ class StrapdownINS:
         G blocks ``(vel, acc_noise) = (att, gyro_noise) = R̂``, ``(bias_*, *_bias_walk) = −I``; ``psd`` per noise (3,).
         Arrays are read-only and may be shared between blocks.
         """
-        alpha = imu.omega_b * imu.dt
-        mat_mid = nav.mat_eb - 0.5 * (nav.mat_eb @ skew(alpha))
-        force_e = np.einsum("nij,nj->ni", mat_mid, imu.specific_force_b)
-        neg_mat = -mat_mid
-        neg_force_x = -skew(force_e)
+        if self._error_model_kernel is not None:
+            n = nav.mat_eb.shape[0]
+            mat_mid, neg_mat, neg_force_x = np.empty((n, 3, 3)), np.empty((n, 3, 3)), np.empty((n, 3, 3))
+            f64 = np.ascontiguousarray
+            self._error_model_kernel(f64(nav.mat_eb, float), f64(imu.omega_b, float), f64(imu.specific_force_b, float),
+                                     float(imu.dt), mat_mid, neg_mat, neg_force_x)
+        else:
+            alpha = imu.omega_b * imu.dt
+            mat_mid = nav.mat_eb - 0.5 * (nav.mat_eb @ skew(alpha))
+            force_e = np.einsum("nij,nj->ni", mat_mid, imu.specific_force_b)
+            neg_mat = -mat_mid
+            neg_force_x = -skew(force_e)
         for arr in (mat_mid, neg_mat, neg_force_x):
             arr.flags.writeable = False
         F = {
