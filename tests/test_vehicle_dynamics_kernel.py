@@ -75,3 +75,38 @@ def _layout_of(src):
     from navbench.protocols import ErrorLayout
 
     return ErrorLayout().extended(src.extra_states)
+
+
+def test_a_bad_actuator_sample_holds_the_runs_last_good_one():
+    """f_ctrl at a step where run 0's actuator sample is NaN (and, one step later, missing): run 0 keeps its last good
+    sample and skips the VD update there (``valid`` False), the other runs take theirs; the step after, run 0 is
+    fresh again. (The good-sample mask is computed once per SensorData object; a replaced one is read anew.)"""
+    from dataclasses import replace
+
+    kit = make_context(n_runs=3, duration_s=6.0)
+    src = VehicleDynamicsAiding(setup=kit.setup())
+    layout = _layout_of(src)
+    data = kit.sensors["actuators"]
+    k0 = 40
+    s_nan = data.sample_at(k0 * kit.dt)
+    values = data.values["fctrl"].copy()
+    values[0, s_nan, 2] = np.nan
+    valid = data.valid.copy()
+    valid[0, s_nan + 1] = False
+    sensors = {**kit.sensors, "actuators": replace(data, values={**data.values, "fctrl": values}, valid=valid)}
+    src.initial_covariance(kit.step_context(k0 - 2, layout).nav)
+    held = []
+    for k in range(k0 - 1, k0 + 3):
+        ctx = kit.step_context(k, layout, sensors=sensors)
+        src.propagate(ctx)
+        held.append((src._fctrl_held.copy(), src._fctrl_fresh.copy(), src.residual(ctx).valid.copy()))
+        src.correct({"omega": np.zeros((3, 3))}, ctx)
+    s0 = data.sample_at((k0 - 1) * kit.dt)
+    assert s_nan == s0 + 1
+    for i, (fctrl, fresh, valid_vd) in enumerate(held):
+        s = s0 + i
+        stale = i in (1, 2)  # the NaN step and the missing one
+        np.testing.assert_array_equal(fresh, [not stale, True, True])
+        np.testing.assert_array_equal(valid_vd, fresh)
+        np.testing.assert_array_equal(fctrl[1:], data.values["fctrl"][1:, s])
+        np.testing.assert_array_equal(fctrl[0], data.values["fctrl"][0, s0 if stale else s])

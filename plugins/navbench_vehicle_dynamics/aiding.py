@@ -211,6 +211,7 @@ class VehicleDynamicsAiding:
         self._jac = None
         self._f_v = None
         self._fctrl_held = None  # last good actuator sample per run
+        self._fctrl_good = None  # (the actuators' SensorData, its (N, T) good samples): computed on first use
         self._fctrl_fresh = None  # whether this step's actuator sample was good, per run
 
     # -- set-up ------------------------------------------------------------------------------------------------------
@@ -236,8 +237,12 @@ class VehicleDynamicsAiding:
         if s is None:  # actuators slower than the filter: hold the latest sample
             s = max(int(np.searchsorted(data.time_s, ctx.time_s)) - 1, 0)
         fctrl = data.values["fctrl"][:, s]
-        good = data.valid[:, s] & np.all(np.isfinite(fctrl), axis=1)
-        if self._fctrl_held is None:
+        if self._fctrl_good is None or self._fctrl_good[0] is not data:  # good samples of the whole series, once
+            self._fctrl_good = (data, data.valid & np.isfinite(data.values["fctrl"]).all(axis=2))
+        good = self._fctrl_good[1][:, s]
+        if self._fctrl_held is not None and good.all():  # the common step: every run has a fresh sample
+            self._fctrl_held = np.array(fctrl, dtype=float)
+        elif self._fctrl_held is None:
             self._fctrl_held = np.where(good[:, None], fctrl, 0.0)
         else:
             self._fctrl_held = np.where(good[:, None], fctrl, self._fctrl_held)
