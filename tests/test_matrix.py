@@ -469,3 +469,73 @@ def test_a_chunk_that_cannot_fit_in_memory_is_refused_with_one_that_does(registr
     assert unit_memory_bytes(plan, fit) <= available < unit_memory_bytes(plan, fit + 1)
     check_unit_memory(plan_of(matrix_text(("unaided",), runs=100_000, chunk_runs=fit), registry), 1, available)
     check_unit_memory(plan, workers=2, available_bytes=None)  # unknown: not checked
+
+
+# -- unit size: "auto" ------------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize(("cells", "runs", "workers", "size"), [
+    (5, 300, 2, 150),  # the paper matrix on two cores: one unit per cell per worker
+    (1, 300, 16, 19),  # fewer cells than workers: 16 units of <= 19 runs fill the 16 workers in one round
+    (24, 300, 2, 300),  # many cells: one unit per cell, the step's fixed cost paid once per cell
+    (5, 300, 1, 300),
+    (1, 7, 4, 2),
+    (3, 1, 8, 1),
+])
+def test_auto_unit_size_minimises_the_modelled_wall_time(cells, runs, workers, size):
+    """``auto_chunk_runs`` against a brute force over every unit size of the model it states: wall ∝ rounds ·
+    (FIXED_COST_RUNS + n), rounds = ceil(cells · ceil(runs / n) / workers), ties to the larger unit."""
+    from navbench.study.matrix import FIXED_COST_RUNS, auto_chunk_runs
+
+    sc = {"duration_s": 200.0, "imu_rate_hz": 100.0}
+    got = auto_chunk_runs(runs, cells, workers, sc, None)
+    assert got == size
+
+    def wall(n):
+        return -(-(cells * -(-runs // n)) // workers) * (FIXED_COST_RUNS + n)
+
+    best = min(wall(n) for n in range(1, runs + 1))
+    assert wall(got) == best and got == max(n for n in range(1, runs + 1) if wall(n) == best)
+
+
+def test_auto_unit_size_fits_in_half_the_free_memory():
+    from navbench.study.matrix import _unit_memory, auto_chunk_runs
+
+    sc = {"duration_s": 200.0, "imu_rate_hz": 100.0}  # 4.8 MB per run
+    free = 2e9  # two units at once in 1 GB: at most 41 runs each (0.3 GB + 41 x 4.8 MB)
+    size = auto_chunk_runs(300, 5, 2, sc, free)
+    assert 2 * _unit_memory(sc, size) <= 0.5 * free and 30 <= size <= 41
+    assert auto_chunk_runs(300, 5, 2, sc, None) == 150
+    assert auto_chunk_runs(300, 5, 2, sc, 1e3) == 1  # nothing fits: one run per unit, never zero
+
+
+def test_a_plan_sizes_auto_units_for_its_workers_and_keeps_a_stores(tmp_path, registry):
+    """No ``chunk_runs`` in the file is ``"auto"``; the plan's size is the rule's for its cells and workers, a resumed
+    store's when one is given; a number is kept; anything else is one ConfigError naming the key."""
+    text = matrix_text(("unaided", "vd-l0"), runs=8).replace("chunk_runs = 25\n", "")
+    assert "chunk_runs" not in text
+    for workers, size in ((1, 8), (2, 8), (4, 4), (16, 1)):  # two cells: one unit each fills two workers
+        plan = resolve_matrix(parse(text), registry, "m.toml", workers=workers)
+        assert plan.chunk_runs_auto and plan.chunk_runs == size, workers
+    assert resolve_matrix(parse(text), registry, "m.toml", workers=4, previous_chunk_runs=3).chunk_runs == 3
+    fixed = resolve_matrix(parse(matrix_text(chunk_runs=5)), registry, "m.toml", workers=4, previous_chunk_runs=3)
+    assert (fixed.chunk_runs, fixed.chunk_runs_auto) == (5, False)
+    with pytest.raises(ConfigError, match=r"^matrix.chunk_runs = 'fast': expected \"auto\" or an integer from 1 to "
+                                          r"100000$"):
+        resolve_matrix(parse(matrix_text(chunk_runs='"fast"')), registry, "m.toml")
+
+
+def test_a_resumed_store_keeps_its_unit_size_whatever_the_workers(tmp_path):
+    """Written with 2 workers (auto: units of 4 of the 8 runs), rerun with 1 (auto alone would be one unit of 8):
+    the store's units are kept, so the complete cells are reused, not recomputed under another chunking."""
+    matrix = tmp_path / "m.toml"
+    matrix.write_text(matrix_text(("unaided",), runs=8).replace("chunk_runs = 25\n", ""))
+    out = tmp_path / "store"
+    first = cli("matrix", str(matrix), "--out", str(out), "--workers", "2", "--quiet")
+    assert first.returncode == 0, first.stderr
+    assert read_manifest(out)["chunk_runs"] == 4 and ResultStore.recorded_chunk_runs(out) == 4
+    again = cli("matrix", str(matrix), "--out", str(out), "--workers", "1", "--quiet")
+    assert again.returncode == 0, again.stderr
+    manifest = read_manifest(out)
+    assert manifest["chunk_runs"] == 4 and manifest["cells"]["unaided"]["reused"] is True
+    assert manifest["sessions"][-1]["units_computed"] == {}
+    assert ResultStore.recorded_chunk_runs(tmp_path / "nowhere") is None

@@ -17,7 +17,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("file", help="matrix TOML file (a scenario with a [matrix] table)")
     parser.add_argument("--runs", type=int, default=None, help="runs per cell (default: matrix.runs)")
     parser.add_argument("--seed", type=int, default=None, help="master seed (default: matrix.seed)")
-    parser.add_argument("--chunk-runs", type=int, default=None, help="runs per work unit (default: matrix.chunk_runs)")
+    parser.add_argument("--chunk-runs", type=int, default=None,
+                        help="runs per work unit (default: matrix.chunk_runs, whose default \"auto\" is one unit "
+                             "per cell per worker, or the unit size of the store being resumed)")
     parser.add_argument("--out", default=None, help="result store directory (default: results/<file stem>)")
     parser.add_argument("--executor", choices=("local", "dask"), default=None,
                         help="local processes (default) or a dask.distributed cluster")
@@ -45,13 +47,17 @@ def run(args: argparse.Namespace) -> int:
 
     # Everything is validated before the store is touched: a bad file writes nothing.
     registry = load_registry(args)
+    out = Path(args.out) if args.out else Path("results") / Path(args.file).stem
+    # "auto" units: one per cell per worker (with a remote scheduler, --workers says how many it has); a resumed
+    # store keeps its unit size, so that no computed unit is discarded for another chunking.
+    previous = None if args.no_resume else ResultStore.recorded_chunk_runs(out)
     plan = load_matrix(args.file, registry, runs=args.runs, seed=args.seed, chunk_runs=args.chunk_runs,
-                       plugin_modules=tuple(getattr(args, "plugin_modules", None) or ()))
+                       plugin_modules=tuple(getattr(args, "plugin_modules", None) or ()),
+                       workers=args.workers or os.cpu_count() or 1, previous_chunk_runs=previous)
     kind = args.executor or ("dask" if args.scheduler else "local")
     if kind == "local":  # a Dask cluster's memory is its own; locally, units that cannot fit are refused up front
         check_unit_memory(plan, args.workers or os.cpu_count() or 1, available_memory_bytes())
     executor = make_executor(kind, workers=args.workers, scheduler=args.scheduler, registry=registry)
-    out = Path(args.out) if args.out else Path("results") / Path(args.file).stem
     store = ResultStore.open(out, plan, registry, resume=not args.no_resume, overwrite=args.overwrite,
                              session={"argv": sys.argv[1:], "executor": executor.name})
 

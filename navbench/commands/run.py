@@ -80,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
                           "output_rate_hz": float(args.output_rate), "chunk_runs": chunk_runs, "settle_s": settle_s}
     plugin_modules = tuple(getattr(args, "plugin_modules", None) or ())
     plan = resolve_matrix(one_cell, registry, scenario.source or str(args.file), runs=args.runs, seed=seed,
-                          plugin_modules=plugin_modules)
+                          plugin_modules=plugin_modules, workers=1)  # one process: "auto" is one unit (memory allowing)
     (cell,) = plan.cells  # its id is the strategy id (matrix.safe_id of it)
     check_unit_memory(plan, 1, available_memory_bytes())
 

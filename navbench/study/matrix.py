@@ -7,7 +7,7 @@ Schema (every key optional except ``strategies``)::
     runs = 300                          # Monte Carlo runs per cell (global run indices 0 … runs-1)
     seed = 2014                         # master seed
     output_rate_hz = 10.0               # recorded output rate (must divide scenario.filter_rate_hz)
-    chunk_runs = 25                     # runs per work unit (the unit of parallelism and of resuming)
+    chunk_runs = "auto"                 # runs per work unit (parallelism, resuming): "auto" or a number
     settle_s = 30.0                     # the runs table's RMS metrics average over t >= settle_s (paper: 30 s)
 
     [[matrix.sweep]]                    # zero or more; cells = strategies x product of all sweeps
@@ -26,6 +26,14 @@ is written — so a typo is one :class:`~navbench.errors.ConfigError` naming the
 Each cell has a content hash of everything that determines its numbers (resolved scenario, strategy, seed, output
 rate, the versions of navbench and of the plugins that provide its components) but not of ``runs`` or
 ``chunk_runs``: run ``i`` of a cell gives the same numbers in any batch (see :mod:`navbench.rng`).
+
+Unit size (``chunk_runs = "auto"``, the default). A filter step costs ``a + b·N`` for N runs stepped together
+(``benchmarks/bench_cost.py``: ``a`` ≈ 0.3–0.7 ms of Python per step, ``b`` ≈ 5–10 µs per run-step), so the fixed
+cost is paid once per unit and step: few, large units are cheapest, as long as every worker has one.
+:func:`auto_chunk_runs` picks the size that minimises the modelled wall time for the cells and workers at hand (one
+unit per cell per worker with fewer cells than workers; the paper matrix on 2 workers: 150 runs), within half this
+machine's free memory. A resumed store keeps the unit size it was written with (no computed unit is thrown away
+because the worker count changed); a number fixes the size.
 """
 
 from __future__ import annotations
@@ -50,7 +58,7 @@ MATRIX_FIELDS = {
     "runs": Field(int, 300, minimum=1, maximum=1_000_000),  # planning stays under a second (1M runs: 0.1 s)
     "seed": Field(int, 0, minimum=0, maximum=2**63 - 1),
     "output_rate_hz": Field(float, 10.0, minimum=0.0, exclusive_minimum=True),
-    "chunk_runs": Field(int, 25, minimum=1, maximum=100_000),
+    "chunk_runs": Field((int, str), "auto", minimum=1, maximum=100_000),
     "settle_s": Field(float, 30.0, minimum=0.0),
     "sweep": Field(list, []),
 }
@@ -125,11 +133,12 @@ class MatrixPlan:
     runs: int
     seed: int
     output_rate_hz: float
-    chunk_runs: int
+    chunk_runs: int  #: runs per work unit (resolved: ``"auto"`` is a number here)
     settle_s: float
     config: Mapping[str, Any]  #: the resolved configuration (JSON-able), as recorded in the manifest
     config_hash: str
     plugin_modules: tuple[str, ...] = ()
+    chunk_runs_auto: bool = False  #: the file (or the default) asked for ``"auto"``
 
     def chunks(self) -> list[tuple[int, ...]]:
         """The run chunks of every cell, in run order: ``(0 … chunk_runs-1), (chunk_runs …), …``."""
@@ -283,10 +292,14 @@ def resolve_matrix(
     seed: int | None = None,
     chunk_runs: int | None = None,
     plugin_modules: Sequence[str] = (),
+    workers: int | None = None,
+    previous_chunk_runs: int | None = None,
 ) -> MatrixPlan:
     """Validate a raw matrix file (scenario tables + ``[matrix]`` + optional ``[strategies]``) and expand it.
 
     ``runs``, ``seed`` and ``chunk_runs`` override the file (the CLI's ``--runs``, ``--seed``, ``--chunk-runs``).
+    ``chunk_runs = "auto"`` is sized for ``workers`` (default: this machine's cores), or is ``previous_chunk_runs``
+    when given (the unit size of the store being resumed).
     Raises :class:`~navbench.errors.ConfigError` (or ComponentError for an unknown id) before anything is computed.
     """
     base = resolve_scenario(raw, registry, source)
@@ -296,6 +309,9 @@ def resolve_matrix(
     for key, value in (("runs", runs), ("seed", seed), ("chunk_runs", chunk_runs)):
         if value is not None:
             table[key] = check_value(f"--{key.replace('_', '-')}", value, MATRIX_FIELDS[key])
+    if isinstance(table["chunk_runs"], str) and table["chunk_runs"] != AUTO:
+        raise ConfigError(f"matrix.chunk_runs = {table['chunk_runs']!r}: expected \"auto\" or an integer from 1 to "
+                          f"{MATRIX_FIELDS['chunk_runs'].maximum}")
     ids = table["strategies"]
     if ids is None:
         raise ConfigError("matrix.strategies is missing: expected a non-empty list of strategy ids")
@@ -399,12 +415,53 @@ def resolve_matrix(
         "strategies": {st.id: st.to_dict() for st in strategies},
         "cells": {c.id: {"strategy": c.strategy.id, "params": dict(c.params), "hash": c.hash} for c in cells},
     }
+    auto = table["chunk_runs"] == AUTO
+    if not auto:
+        unit_runs = table["chunk_runs"]
+    elif previous_chunk_runs is not None:  # a resumed store keeps its units
+        unit_runs = int(previous_chunk_runs)
+    else:
+        unit_runs = auto_chunk_runs(table["runs"], len(cells), workers or os.cpu_count() or 1, base.data["scenario"],
+                                    available_memory_bytes())
     return MatrixPlan(
         source=source, scenario=base, cells=tuple(cells), sweeps=sweeps, runs=table["runs"], seed=table["seed"],
-        output_rate_hz=table["output_rate_hz"], chunk_runs=table["chunk_runs"],
+        output_rate_hz=table["output_rate_hz"], chunk_runs=unit_runs,
         settle_s=table["settle_s"], config=config,
-        config_hash=content_hash(config), plugin_modules=tuple(plugin_modules),
+        config_hash=content_hash(config), plugin_modules=tuple(plugin_modules), chunk_runs_auto=auto,
     )
+
+
+#: ``matrix.chunk_runs`` value that sizes the units by the cost model (the default).
+AUTO = "auto"
+#: The fixed cost of one filter step in run-steps: ``a / b`` of the step's cost ``a + b·N`` for N runs stepped
+#: together (``benchmarks/bench_cost.py`` on the 2-core development VM: a ≈ 0.3–0.7 ms, b ≈ 5–10 µs, a/b ≈ 60–70).
+FIXED_COST_RUNS = 64.0
+
+
+def auto_chunk_runs(runs: int, cells: int, workers: int, scenario: Mapping[str, Any],
+                    available_bytes: float | None) -> int:
+    """The ``"auto"`` unit size: the one that minimises the matrix's modelled wall time.
+
+    With k units per cell of ``n = ceil(runs / k)`` runs, a unit costs ``∝ FIXED_COST_RUNS + n`` (the step's fixed
+    cost and its per-run cost) and ``cells · k`` units run ``workers`` at a time, so the wall time is ``∝
+    ceil(cells·k / workers) · (FIXED_COST_RUNS + n)``: one unit per cell per worker when there are fewer cells
+    than workers, fewer and larger units when there are more. ``n`` is capped so that ``workers`` units fit in half
+    of ``available_bytes`` (None: not capped). Ties go to fewer units.
+    """
+    workers = max(1, workers)
+    cap = MATRIX_FIELDS["chunk_runs"].maximum
+    if available_bytes is not None:
+        per_run = _unit_memory(scenario, 1) - UNIT_BASE_BYTES
+        cap = min(cap, max(1, int((0.5 * available_bytes / workers - UNIT_BASE_BYTES) // per_run)))
+    k_min = -(-runs // cap)
+    best: tuple[float, int] | None = None
+    for k in range(k_min, max(k_min, workers) + 1):  # more units per cell than workers never shortens the wall
+        n = -(-runs // k)
+        units = cells * -(-runs // n)
+        cost = -(-units // workers) * (FIXED_COST_RUNS + n)
+        if best is None or cost < best[0]:
+            best = (cost, n)
+    return best[1]
 
 
 #: Working memory of one run in a work unit, per IMU sample of the mission (bytes): the IMU increments and the other
@@ -416,9 +473,12 @@ UNIT_BASE_BYTES = 300e6
 
 def unit_memory_bytes(plan: MatrixPlan, runs: int | None = None) -> float:
     """Estimated peak memory of one work unit of ``runs`` runs (default ``plan.chunk_runs``), bytes."""
-    sc = plan.scenario.data["scenario"]
-    samples = sc["duration_s"] * sc["imu_rate_hz"]
-    return UNIT_BASE_BYTES + (plan.chunk_runs if runs is None else runs) * UNIT_BYTES_PER_RUN_SAMPLE * samples
+    return _unit_memory(plan.scenario.data["scenario"], plan.chunk_runs if runs is None else runs)
+
+
+def _unit_memory(scenario: Mapping[str, Any], runs: int) -> float:
+    samples = scenario["duration_s"] * scenario["imu_rate_hz"]
+    return UNIT_BASE_BYTES + runs * UNIT_BYTES_PER_RUN_SAMPLE * samples
 
 
 def check_unit_memory(plan: MatrixPlan, workers: int, available_bytes: float | None) -> None:
@@ -454,5 +514,5 @@ def load_matrix(path: str | Path, registry, **overrides: Any) -> MatrixPlan:
     return resolve_matrix(load_toml(path), registry, str(path), **overrides)
 
 
-__all__ = ["Cell", "MatrixPlan", "Sweep", "WorkUnit", "available_memory_bytes", "check_unit_memory", "format_value",
-           "load_matrix", "resolve_matrix", "safe_id", "unit_memory_bytes"]
+__all__ = ["AUTO", "Cell", "MatrixPlan", "Sweep", "WorkUnit", "auto_chunk_runs", "available_memory_bytes",
+           "check_unit_memory", "format_value", "load_matrix", "resolve_matrix", "safe_id", "unit_memory_bytes"]

@@ -137,6 +137,16 @@ class ResultStore:
         return self.cells_dir / cell_id / f"chunk-{runs[0]:06d}-{runs[-1]:06d}.nc"
 
     # -- opening -----------------------------------------------------------------------------------------------------
+    @staticmethod
+    def recorded_chunk_runs(root: str | Path) -> int | None:
+        """The unit size the store at ``root`` was written with (its manifest's ``chunk_runs``), or None: no store
+        there, or a manifest that cannot be read (the files on disk decide what is done, not the manifest)."""
+        try:
+            value = json.loads((Path(root) / MANIFEST).read_text()).get("chunk_runs")
+        except (OSError, ValueError, AttributeError):
+            return None
+        return value if isinstance(value, int) and not isinstance(value, bool) and value >= 1 else None
+
     @classmethod
     def open(cls, root: str | Path, plan, registry, *, resume: bool = True, overwrite: bool = False,
              session: Mapping[str, Any] | None = None) -> ResultStore:
