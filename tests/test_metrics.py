@@ -285,3 +285,24 @@ def test_pooled_rms_of_a_cell_whose_runs_all_diverged_is_nan_without_a_warning()
         warnings.simplefilter("error")
         assert np.isnan(metrics.pooled_rms(np.full(3, np.nan)))
         assert metrics.pooled_rms(np.array([3.0, np.nan, 4.0])) == pytest.approx(np.sqrt(12.5))
+
+
+def test_chi_square_band_per_sample_by_its_own_dof():
+    """``_inside_band`` (quantiles of the distinct dof values, mapped back) against scipy's χ² quantiles evaluated
+    sample by sample, on a mix of dof (0: not used, 1–3, the 18-state NEES) with NaN statistics and dof; and a
+    sample just inside/outside the band by construction (the 95 % band of χ²(2) is [0.0506, 7.38])."""
+    from scipy.stats import chi2
+
+    from navbench.study.metrics import _inside_band
+
+    rng = np.random.default_rng(4)
+    dof = rng.choice([0.0, 1.0, 2.0, 3.0, 18.0], size=(7, 40))
+    stat = rng.chisquare(np.maximum(dof, 1.0))
+    dof[0, 0], stat[1, 1] = np.nan, np.nan
+    inside, used = _inside_band(stat, dof)
+    for (r, t), d in np.ndenumerate(dof):
+        ok = d > 0 and np.isfinite(d) and np.isfinite(stat[r, t])
+        assert used[r, t] == ok
+        assert inside[r, t] == (ok and chi2.ppf(0.025, d) <= stat[r, t] <= chi2.ppf(0.975, d)), (r, t)
+    edge, _ = _inside_band(np.array([[0.0507, 0.0505, 7.37, 7.39]]), np.full((1, 4), 2.0))
+    assert edge.tolist() == [[True, False, True, False]]

@@ -139,7 +139,11 @@ def _inside_band(stat: np.ndarray, dof: np.ndarray, probability: float = 0.95) -
     used = (dof > 0) & np.isfinite(stat) & np.isfinite(dof)
     safe = np.where(used, dof, 1.0)
     alpha = 1.0 - probability
-    inside = used & (stat >= chi2.ppf(alpha / 2, safe)) & (stat <= chi2.ppf(1 - alpha / 2, safe))
+    # The χ² quantiles of the few distinct dof values (0–3 rows per source, the state size for the NEES), mapped back:
+    # the same numbers as chi2.ppf over the whole (N, T) array, which cost ~0.4 s per 150-run chunk.
+    values, where = np.unique(safe, return_inverse=True)
+    lo, hi = chi2.ppf(alpha / 2, values)[where], chi2.ppf(1 - alpha / 2, values)[where]
+    inside = used & (stat >= lo.reshape(stat.shape)) & (stat <= hi.reshape(stat.shape))
     return inside, used
 
 
