@@ -18,8 +18,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--runs", type=int, default=None, help="runs per cell (default: matrix.runs)")
     parser.add_argument("--seed", type=int, default=None, help="master seed (default: matrix.seed)")
     parser.add_argument("--chunk-runs", type=int, default=None,
-                        help="runs per work unit (default: matrix.chunk_runs, whose default \"auto\" is one unit "
-                             "per cell per worker, or the unit size of the store being resumed)")
+                        help="runs per work unit (default: matrix.chunk_runs, whose default \"auto\" sizes the "
+                             "units for the cells and workers, or keeps the unit size of the store being resumed)")
     parser.add_argument("--out", default=None, help="result store directory (default: results/<file stem>)")
     parser.add_argument("--executor", choices=("local", "dask"), default=None,
                         help="local processes (default) or a dask.distributed cluster")

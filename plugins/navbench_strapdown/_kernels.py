@@ -1,4 +1,5 @@
-"""Compiled kernel of the strapdown cycle: the ``"numba"`` backend of :meth:`navbench_strapdown.StrapdownINS.propagate`.
+"""Compiled kernels of the strapdown INS: the ``"numba"`` backend of :meth:`navbench_strapdown.StrapdownINS.propagate`
+(the cycle), ``correct`` and the error model's blocks (:func:`error_model_blocks`).
 
 One loop over the runs, scalar code inside a run: the numpy path's formulas (bias compensation, the bilinear
 coning / sculling / scrolling forms, the exact rotation compensation, Rodrigues, one Newton–Schulz step), so the two

@@ -214,9 +214,9 @@ def _bilinear_coefficients(n_steps: int, dt_high: float, corrections: bool) -> _
     )
 
 
-def _correct_kernel(name: str = "correct"):
-    """A compiled kernel of :mod:`navbench_strapdown._kernels` (the correction, or ``error_model_blocks``), or None
-    without numba."""
+def _compiled(name: str):
+    """The compiled kernel ``name`` of :mod:`navbench_strapdown._kernels` (``correct``, ``error_model_blocks``), or
+    None without numba."""
     try:
         from navbench_strapdown import _kernels
     except ImportError:
@@ -376,8 +376,8 @@ class StrapdownINS:
             raise ConfigError(f"propagator.strapdown.backend = {backend!r}: expected 'numba' or 'numpy' (or leave it "
                               "out: numba when it imports)")
         self._kernel = _propagate_kernel() if backend in (None, "numba") else None
-        self._correct_kernel = _correct_kernel() if self._kernel is not None else None
-        self._error_model_kernel = _correct_kernel("error_model_blocks") if self._kernel is not None else None
+        self._correct_kernel = _compiled("correct") if self._kernel is not None else None
+        self._error_model_kernel = _compiled("error_model_blocks") if self._kernel is not None else None
         if backend == "numba" and self._kernel is None:
             raise ConfigError("propagator.strapdown.backend = 'numba': numba does not import here; use 'numpy'")
         #: "numba" or "numpy": how :meth:`propagate` computes.

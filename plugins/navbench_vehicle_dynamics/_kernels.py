@@ -1,4 +1,5 @@
-"""Compiled kernel of the embedded vehicle-dynamics residual (the paper's filter, without a current state).
+"""Compiled kernels of the embedded vehicle-dynamics source: its residual (the paper's filter, without a current
+state) and its extra state's F rows (:func:`omega_rows`; the RK4 of ω̂ is the plant's, ``Plant.held_input_rk4``).
 
 :func:`residual` is :meth:`navbench_vehicle_dynamics.VehicleDynamicsAiding.residual`'s numpy formulas written per
 run in scalar code: z, H, R and the cross-covariance M for all runs in one call instead of some forty batched 3x3

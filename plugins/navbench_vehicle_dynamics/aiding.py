@@ -168,8 +168,8 @@ class VehicleDynamicsAiding:
                               "it out: numba when it imports)")
         #: How the residual is computed (not what): the compiled kernel or the numpy reference (the current-state
         #: variant always takes the numpy path).
-        self._residual_kernel = _residual_kernel() if backend != "numpy" else None
-        self._omega_rows_kernel = _residual_kernel("omega_rows") if backend != "numpy" else None
+        self._residual_kernel = _compiled("residual") if backend != "numpy" else None
+        self._omega_rows_kernel = _compiled("omega_rows") if backend != "numpy" else None
         if backend == "numba" and self._residual_kernel is None:
             raise ConfigError("aiding.vehicle_dynamics.backend = 'numba': numba does not import here; use 'numpy'")
         setup.sensor(actuators, needed_by="aiding vehicle_dynamics (measured f_ctrl)")
@@ -406,9 +406,9 @@ class VehicleDynamicsAiding:
 _NO_CROSS = np.zeros((1, 3, 6))  # the kernel's M arguments when the cross-covariance is off (never written)
 
 
-def _residual_kernel(name: str = "residual"):
-    """A compiled kernel of :mod:`navbench_vehicle_dynamics._kernels` (the residual, or ``omega_rows``: the extra
-    state's F rows), or None without numba."""
+def _compiled(name: str):
+    """The compiled kernel ``name`` of :mod:`navbench_vehicle_dynamics._kernels` (``residual``, ``omega_rows``: the
+    extra state's F rows), or None without numba."""
     try:
         from navbench_vehicle_dynamics import _kernels
     except ImportError:
