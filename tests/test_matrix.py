@@ -474,7 +474,7 @@ def test_a_chunk_that_cannot_fit_in_memory_is_refused_with_one_that_does(registr
 # -- unit size: "auto" ------------------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize(("cells", "runs", "workers", "size"), [
-    (5, 300, 2, 150),  # the paper matrix on two cores: one unit per cell per worker
+    (5, 300, 2, 150),  # the paper matrix on two cores: two units per cell, five rounds
     (1, 300, 16, 19),  # fewer cells than workers: 16 units of <= 19 runs fill the 16 workers in one round
     (24, 300, 2, 300),  # many cells: one unit per cell, the step's fixed cost paid once per cell
     (5, 300, 1, 300),
@@ -526,7 +526,8 @@ def test_a_plan_sizes_auto_units_for_its_workers_and_keeps_a_stores(tmp_path, re
 
 def test_a_resumed_store_keeps_its_unit_size_whatever_the_workers(tmp_path):
     """Written with 2 workers (auto: units of 4 of the 8 runs), rerun with 1 (auto alone would be one unit of 8):
-    the store's units are kept, so the complete cells are reused, not recomputed under another chunking."""
+    the store's unit size is kept (the plan's rule for it, with partial chunks, is in the test above) and the
+    complete cell is reused."""
     matrix = tmp_path / "m.toml"
     matrix.write_text(matrix_text(("unaided",), runs=8).replace("chunk_runs = 25\n", ""))
     out = tmp_path / "store"

@@ -51,12 +51,13 @@ def run(args: argparse.Namespace) -> int:
     # "auto" units: one per cell per worker (with a remote scheduler, --workers says how many it has); a resumed
     # store keeps its unit size, so that no computed unit is discarded for another chunking.
     previous = None if args.no_resume else ResultStore.recorded_chunk_runs(out)
+    workers = args.workers or os.cpu_count() or 1
     plan = load_matrix(args.file, registry, runs=args.runs, seed=args.seed, chunk_runs=args.chunk_runs,
                        plugin_modules=tuple(getattr(args, "plugin_modules", None) or ()),
-                       workers=args.workers or os.cpu_count() or 1, previous_chunk_runs=previous)
+                       workers=workers, previous_chunk_runs=previous)
     kind = args.executor or ("dask" if args.scheduler else "local")
     if kind == "local":  # a Dask cluster's memory is its own; locally, units that cannot fit are refused up front
-        check_unit_memory(plan, args.workers or os.cpu_count() or 1, available_memory_bytes())
+        check_unit_memory(plan, workers, available_memory_bytes())
     executor = make_executor(kind, workers=args.workers, scheduler=args.scheduler, registry=registry)
     store = ResultStore.open(out, plan, registry, resume=not args.no_resume, overwrite=args.overwrite,
                              session={"argv": sys.argv[1:], "executor": executor.name})

@@ -30,10 +30,10 @@ rate, the versions of navbench and of the plugins that provide its components) b
 Unit size (``chunk_runs = "auto"``, the default). A filter step costs ``a + b·N`` for N runs stepped together
 (``benchmarks/bench_cost.py``: ``a`` ≈ 0.3–0.7 ms of Python per step, ``b`` ≈ 5–10 µs per run-step), so the fixed
 cost is paid once per unit and step: few, large units are cheapest, as long as every worker has one.
-:func:`auto_chunk_runs` picks the size that minimises the modelled wall time for the cells and workers at hand (one
-unit per cell per worker with fewer cells than workers; the paper matrix on 2 workers: 150 runs), within half this
-machine's free memory. A resumed store keeps the unit size it was written with (no computed unit is thrown away
-because the worker count changed); a number fixes the size.
+:func:`auto_chunk_runs` picks the size that minimises the modelled wall time for the cells and workers at hand
+(the paper matrix on 2 workers: 150 runs; 1 cell on 16 workers: 16 units of 19; 24 cells on 2 workers: one unit
+per cell), within half this machine's free memory. A resumed store keeps the unit size it was written with (no
+computed unit is thrown away because the worker count changed); a number fixes the size.
 """
 
 from __future__ import annotations
@@ -444,9 +444,10 @@ def auto_chunk_runs(runs: int, cells: int, workers: int, scenario: Mapping[str, 
 
     With k units per cell of ``n = ceil(runs / k)`` runs, a unit costs ``∝ FIXED_COST_RUNS + n`` (the step's fixed
     cost and its per-run cost) and ``cells · k`` units run ``workers`` at a time, so the wall time is ``∝
-    ceil(cells·k / workers) · (FIXED_COST_RUNS + n)``: one unit per cell per worker when there are fewer cells
-    than workers, fewer and larger units when there are more. ``n`` is capped so that ``workers`` units fit in half
-    of ``available_bytes`` (None: not capped). Ties go to fewer units.
+    ceil(cells·k / workers) · (FIXED_COST_RUNS + n)``: few, large units, but enough to keep every worker busy
+    (the paper matrix on 2 workers: 150 runs; 1 cell on 16 workers: 16 units of 19; 24 cells on 2 workers: one
+    unit per cell). ``n`` is capped so that ``workers`` units fit in half of ``available_bytes`` (None: not
+    capped). Ties go to fewer units.
     """
     workers = max(1, workers)
     cap = MATRIX_FIELDS["chunk_runs"].maximum

@@ -215,8 +215,8 @@ def _bilinear_coefficients(n_steps: int, dt_high: float, corrections: bool) -> _
 
 
 def _compiled(name: str):
-    """The compiled kernel ``name`` of :mod:`navbench_strapdown._kernels` (``correct``, ``error_model_blocks``), or
-    None without numba."""
+    """The compiled kernel ``name`` of :mod:`navbench_strapdown._kernels` (``propagate``: the cycle, ``correct``,
+    ``error_model_blocks``), or None without numba."""
     try:
         from navbench_strapdown import _kernels
     except ImportError:
@@ -228,15 +228,6 @@ def _in_place_ok(nav: NavState) -> bool:
     """The compiled correction writes the state's arrays in place: they must be C-contiguous float64 and writable."""
     return all(type(a) is np.ndarray and a.dtype == np.float64 and a.flags.c_contiguous and a.flags.writeable
                for a in (nav.pos_e, nav.vel_e, nav.mat_eb, nav.bias_acc_b, nav.bias_gyro_b))
-
-
-def _propagate_kernel():
-    """The compiled cycle (:func:`navbench_strapdown._kernels.propagate`), or None without numba."""
-    try:
-        from navbench_strapdown._kernels import propagate
-    except ImportError:
-        return None
-    return propagate
 
 
 def _exp_so3_rows(phi: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -375,7 +366,7 @@ class StrapdownINS:
         if backend not in (None, "numba", "numpy"):
             raise ConfigError(f"propagator.strapdown.backend = {backend!r}: expected 'numba' or 'numpy' (or leave it "
                               "out: numba when it imports)")
-        self._kernel = _propagate_kernel() if backend in (None, "numba") else None
+        self._kernel = _compiled("propagate") if backend in (None, "numba") else None
         self._correct_kernel = _compiled("correct") if self._kernel is not None else None
         self._error_model_kernel = _compiled("error_model_blocks") if self._kernel is not None else None
         if backend == "numba" and self._kernel is None:
