@@ -287,10 +287,12 @@ def test_sigkill_then_resume_finishes_identically(tmp_path, registry):
     matrix = tmp_path / "m.toml"
     matrix.write_text(text)
     out, fresh = tmp_path / "killed", tmp_path / "fresh"
+    # Units go out longest first: vd-l0's two, vd-l1's, then unaided's (the cheapest cell). Killed once vd-l0 is
+    # assembled, the cheapest cell is still to do.
     proc = subprocess.Popen([sys.executable, "-m", "navbench.cli", "matrix", str(matrix), "--out", str(out),
                              "--workers", "1", "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 60
-    while not (out / "cells" / "unaided.nc").exists():
+    while not (out / "cells" / "vd-l0.nc").exists():
         assert proc.poll() is None, proc.communicate()[1].decode()
         assert time.monotonic() < deadline, "the first cell never appeared"
         time.sleep(0.01)
@@ -299,16 +301,16 @@ def test_sigkill_then_resume_finishes_identically(tmp_path, registry):
     assert proc.returncode == -signal.SIGKILL  # it was killed, not finished
     killed = read_manifest(out)
     assert killed["status"] == "running"  # nothing recorded an end: it really died mid-matrix
-    assert killed["cells"]["vd-l1"]["status"] != "complete"
-    mtime = (out / "cells" / "unaided.nc").stat().st_mtime_ns
+    assert killed["cells"]["unaided"]["status"] != "complete"
+    mtime = (out / "cells" / "vd-l0.nc").stat().st_mtime_ns
 
     resumed = cli("matrix", str(matrix), "--out", str(out), "--workers", "1", "--quiet")
     assert resumed.returncode == 0, resumed.stderr
     manifest = read_manifest(out)
     computed = manifest["sessions"][-1]["units_computed"]
-    assert "unaided" not in computed and manifest["cells"]["unaided"]["reused"] is True
+    assert "vd-l0" not in computed and manifest["cells"]["vd-l0"]["reused"] is True
     assert sum(computed.values()) <= 4  # at most the 2 unfinished cells x 2 chunks
-    assert (out / "cells" / "unaided.nc").stat().st_mtime_ns == mtime
+    assert (out / "cells" / "vd-l0.nc").stat().st_mtime_ns == mtime
     assert len(manifest["sessions"]) == 2 and manifest["status"] == "complete"
 
     assert run_store(plan_of(text, registry), registry, fresh, SerialExecutor(registry)).ok  # uninterrupted
@@ -473,28 +475,93 @@ def test_a_chunk_that_cannot_fit_in_memory_is_refused_with_one_that_does(registr
 
 # -- unit size: "auto" ------------------------------------------------------------------------------------------------
 
+PAPER_COSTS = (675.0, 675.0, 1296.0, 1296.0, 1296.0)  # unaided, unaided-calibrated, vd-l1..3: 15² x 3, 18² x 4
+
+
 @pytest.mark.parametrize(("cells", "runs", "workers", "size"), [
-    (5, 300, 2, 150),  # the paper matrix on two cores: two units per cell, five rounds
+    (5, 300, 2, 150),  # five like cells on two cores: two units per cell, five rounds
+    (PAPER_COSTS, 300, 2, 300),  # the paper matrix: VD, VD | VD, unaided, unaided balances with one unit per cell
+    (PAPER_COSTS, 300, 16, 75),
     (1, 300, 16, 19),  # fewer cells than workers: 16 units of <= 19 runs fill the 16 workers in one round
     (24, 300, 2, 300),  # many cells: one unit per cell, the step's fixed cost paid once per cell
     (5, 300, 1, 300),
+    ((10.0, 1.0, 1.0), 300, 2, 150),  # one heavy cell: split, so that the light ones fill the other worker
     (1, 7, 4, 2),
     (3, 1, 8, 1),
 ])
 def test_auto_unit_size_minimises_the_modelled_wall_time(cells, runs, workers, size):
-    """``auto_chunk_runs`` against a brute force over every unit size of the model it states: wall ∝ rounds ·
-    (FIXED_COST_RUNS + n), rounds = ceil(cells · ceil(runs / n) / workers), ties to the larger unit."""
+    """``auto_chunk_runs`` against a brute force over every unit size, of the model it states: units of ``n`` runs
+    (the last one what is left), each costing ``w (FIXED_COST_RUNS + n_u)`` for its cell's cost ``w``, handed out
+    longest first to the least loaded worker (simulated here step by step); the optimum with the fewest units."""
     from navbench.study.matrix import FIXED_COST_RUNS, auto_chunk_runs
 
     sc = {"duration_s": 200.0, "imu_rate_hz": 100.0}
     got = auto_chunk_runs(runs, cells, workers, sc, None)
     assert got == size
+    weights = [1.0] * cells if isinstance(cells, int) else list(cells)
 
     def wall(n):
-        return -(-(cells * -(-runs // n)) // workers) * (FIXED_COST_RUNS + n)
+        costs = sorted((w * (FIXED_COST_RUNS + min(n, runs - start)) for w in weights for start in range(0, runs, n)),
+                       reverse=True)
+        loads = [0.0] * workers
+        for cost in costs:
+            loads[loads.index(min(loads))] += cost
+        return max(loads)
 
-    best = min(wall(n) for n in range(1, runs + 1))
-    assert wall(got) == best and got == max(n for n in range(1, runs + 1) if wall(n) == best)
+    walls = {n: wall(n) for n in range(1, runs + 1)}
+    best = min(walls.values())
+    assert walls[got] == pytest.approx(best, rel=1e-12)
+    fewest = min(-(-runs // n) for n, w in walls.items() if w <= best * (1 + 1e-12))
+    assert -(-runs // got) == fewest
+
+
+def test_the_modelled_wall_is_the_longest_first_schedule():
+    """:func:`modelled_wall` by hand: 5, 4, 3, 3, 3 on 2 workers longest first is 5+3 | 4+3+3 (10); on 3 workers
+    5 | 4+3 | 3+3 (7); more workers than units: the longest unit."""
+    from navbench.study.matrix import modelled_wall
+
+    assert modelled_wall([3, 5, 3, 4, 3], 2) == 10
+    assert modelled_wall([3, 5, 3, 4, 3], 3) == 7
+    assert modelled_wall([3, 5], 8) == 5
+
+
+def test_units_go_out_longest_first(registry):
+    """The cells' cost is the structural estimate (``n² (1 + sources)``); the matrix submits the units in decreasing
+    order of it, cells of like cost in file order."""
+    from navbench.study.executors import run_matrix
+
+    plan = plan_of(matrix_text(("unaided", "vd-l0", "vd-l1"), runs=6, chunk_runs=4), registry)
+    assert {c.id: c.cost for c in plan.cells} == {"unaided": 15 * 15 * 3, "vd-l0": 18 * 18 * 4, "vd-l1": 18 * 18 * 4}
+    assert plan.unit_cost(plan.cells[1], range(4)) > plan.unit_cost(plan.cells[1], range(2)) > plan.unit_cost(
+        plan.cells[0], range(4))
+
+    class Recorder:  # an executor that records what it is handed and computes nothing
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            return None
+
+        def describe(self):
+            return {"executor": "recorder"}
+
+        def run(self, units):
+            self.order = [(u.cell_id, u.runs) for u in units]
+            return iter(())
+
+    class Store:
+        manifest = {"cells": {c.id: {"status": "pending", "runs_done": 0} for c in plan.cells}, "sessions": [{}]}
+
+        def pending(self):
+            return [(cell, runs) for cell in plan.cells for runs in plan.chunks()]
+
+        def close(self, status):
+            self.status = status
+
+    recorder = Recorder()
+    run_matrix(plan, Store(), recorder, registry)
+    assert recorder.order == [("vd-l0", (0, 1, 2, 3)), ("vd-l1", (0, 1, 2, 3)), ("vd-l0", (4, 5)), ("vd-l1", (4, 5)),
+                              ("unaided", (0, 1, 2, 3)), ("unaided", (4, 5))]
 
 
 def test_auto_unit_size_fits_in_half_the_free_memory():
@@ -505,6 +572,7 @@ def test_auto_unit_size_fits_in_half_the_free_memory():
     size = auto_chunk_runs(300, 5, 2, sc, free)
     assert 2 * _unit_memory(sc, size) <= 0.5 * free and 30 <= size <= 41
     assert auto_chunk_runs(300, 5, 2, sc, None) == 150
+    assert 2 * _unit_memory(sc, auto_chunk_runs(300, PAPER_COSTS, 2, sc, free)) <= 0.5 * free
     assert auto_chunk_runs(300, 5, 2, sc, 1e3) == 1  # nothing fits: one run per unit, never zero
 
 

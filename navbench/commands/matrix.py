@@ -48,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
     # Everything is validated before the store is touched: a bad file writes nothing.
     registry = load_registry(args)
     out = Path(args.out) if args.out else Path("results") / Path(args.file).stem
-    # "auto" units: one per cell per worker (with a remote scheduler, --workers says how many it has); a resumed
+    # "auto" units are sized for the workers (with a remote scheduler, --workers says how many it has); a resumed
     # store keeps its unit size, so that no computed unit is discarded for another chunking.
     previous = None if args.no_resume else ResultStore.recorded_chunk_runs(out)
     workers = args.workers or os.cpu_count() or 1

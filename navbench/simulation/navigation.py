@@ -137,15 +137,28 @@ def compose(scenario: Scenario, strategy: Strategy, streams: RunStreams, registr
     return propagator, sources, setup
 
 
-def check_composes(scenario: Scenario, strategy: Strategy, registry, where: str) -> None:
+def check_composes(scenario: Scenario, strategy: Strategy, registry, where: str):
     """Build the strategy's components for one run (no truth, nothing computed), so that a parameter a component
-    refuses (a range, a missing sensor) is a ConfigError naming ``where`` before any work, not when its cell starts."""
+    refuses (a range, a missing sensor) is a ConfigError naming ``where`` before any work, not when its cell starts.
+    Returns what :func:`compose` built, ``(propagator, sources, setup)``."""
     from navbench.errors import NavbenchError
 
     try:
-        compose(scenario, strategy, RunStreams(0, (0,), scenario.name), registry, sensor_models(scenario, registry))
+        return compose(scenario, strategy, RunStreams(0, (0,), scenario.name), registry,
+                       sensor_models(scenario, registry))
     except NavbenchError as exc:
         raise ConfigError(f"{where}: {exc}") from None
+
+
+def relative_step_cost(sources) -> float:
+    """A structural estimate of what one run-step of a strategy costs, relative to other strategies: ``n² (1 + s)``
+    for an error state of ``n`` entries (the base blocks and the sources' extra states) and ``s`` aiding sources (the
+    covariance prediction and one update per source each touch the n x n covariance). For planning only (the order
+    and size of a matrix's work units): it never changes a number. Measured against it (``benchmarks/matrix.md``):
+    the paper's ``vd-l*`` cells cost 2.2x an ``unaided`` cell per run-step, the estimate says 1.9x."""
+    extra = tuple(block for src in sources for block in getattr(src, "extra_states", ()))
+    n = ErrorLayout(BASE_ERROR_BLOCKS).extended(extra).size
+    return float(n * n * (1 + len(sources)))
 
 
 def initial_nav_state(scenario: Scenario, truth: Truth, streams: RunStreams) -> tuple[NavState, np.ndarray]:
@@ -349,4 +362,4 @@ class NavigationSystem:
 
 
 __all__ = ["BatchResult", "NavigationSystem", "check_composes", "compose", "inertial_sensor_id", "initial_nav_state",
-           "is_inertial", "measure_sensors", "record_every", "sensor_models"]
+           "is_inertial", "measure_sensors", "record_every", "relative_step_cost", "sensor_models"]

@@ -412,7 +412,9 @@ def run_matrix(plan: MatrixPlan, store, executor, registry, progress: Progress |
         if progress is None:
             factory = progress_factory or (lambda *a: Progress(*a, mode="none"))
             progress = factory(plan.runs * len(plan.cells), len(plan.cells), done_runs, done_cells)
-        units = [plan.unit(cell, runs) for cell, runs in pending]
+        # Longest first (the modelled cost of each unit): with cells of unlike cost, a long unit started last would
+        # keep one worker busy while the others idle (the paper matrix: 56 s instead of 64 s on 2 workers).
+        units = [plan.unit(cell, runs) for cell, runs in sorted(pending, key=lambda cr: -plan.unit_cost(*cr))]
         # Generate each scenario's truth once here, into the disk cache the workers read, not once per worker.
         for scenario in {c.scenario.key: c.scenario for c, _ in pending}.values():
             get_truth(scenario, registry)

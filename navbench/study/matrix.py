@@ -29,16 +29,21 @@ rate, the versions of navbench and of the plugins that provide its components) b
 
 Unit size (``chunk_runs = "auto"``, the default). A filter step costs ``a + b·N`` for N runs stepped together
 (``benchmarks/bench_cost.py``: ``a`` ≈ 0.3–0.7 ms of Python per step, ``b`` ≈ 5–10 µs per run-step), so the fixed
-cost is paid once per unit and step: few, large units are cheapest, as long as every worker has one.
-:func:`auto_chunk_runs` picks the size that minimises the modelled wall time for the cells and workers at hand
-(the paper matrix on 2 workers: 150 runs; 1 cell on 16 workers: 16 units of 19; 24 cells on 2 workers: one unit
-per cell), within half this machine's free memory. A resumed store keeps the unit size it was written with (no
-computed unit is thrown away because the worker count changed); a number fixes the size.
+cost is paid once per unit and step: few, large units are cheapest, as long as every worker has one. Cells differ
+in cost (a VD step about twice an unaided one): each cell carries a structural estimate of its cost per run-step
+(:attr:`Cell.cost`, :func:`navbench.simulation.navigation.relative_step_cost`), the units are handed out longest
+first, and :func:`auto_chunk_runs` picks the size that minimises the wall time of that schedule for the cells and
+workers at hand (the paper matrix on 2 workers: one unit of 300 runs per cell; 1 cell on 16 workers: 16 units of
+19; 24 cells on 2 workers: one unit per cell), within half this machine's free memory. A resumed store keeps the
+unit size it was written with (no computed unit is thrown away because the worker count changed); a number fixes
+the size. Neither the size nor the order changes a number.
 """
 
 from __future__ import annotations
 
 import copy
+import dataclasses
+import heapq
 import inspect
 import itertools
 import os
@@ -98,6 +103,9 @@ class Cell:
     params: Mapping[str, Any]  #: sweep name → value (only the sweeps applied to this cell)
     labels: Mapping[str, str]  #: sweep name → label
     hash: str  #: content hash of everything that determines the cell's numbers (not runs, not chunking)
+    #: Estimated cost of one run-step, relative to the other cells
+    #: (:func:`navbench.simulation.navigation.relative_step_cost`): orders and sizes the work units, nothing else.
+    cost: float = 1.0
 
     @property
     def outages_s(self) -> list[list[float]]:
@@ -157,6 +165,11 @@ class MatrixPlan:
     @property
     def n_units(self) -> int:
         return len(self.cells) * len(self.chunks())
+
+    def unit_cost(self, cell: Cell, runs: Sequence[int]) -> float:
+        """The modelled cost of a work unit of ``runs`` of ``cell`` (arbitrary units): ``cell.cost · (FIXED_COST_RUNS
+        + len(runs))``. The matrix hands units out in decreasing order of it (longest first)."""
+        return cell.cost * (FIXED_COST_RUNS + len(runs))
 
 
 # -- values and ids --------------------------------------------------------------------------------------------------
@@ -402,10 +415,11 @@ def resolve_matrix(
         seen[cell.id] = cell
     # Every cell's components built once for one run (no truth, nothing computed): a value a component refuses is
     # an error now, not when its cell starts after others were computed.
-    from navbench.simulation.navigation import check_composes
+    from navbench.simulation.navigation import check_composes, relative_step_cost
 
-    for cell in cells:
-        check_composes(cell.scenario, cell.strategy, registry, f"cell {cell.id!r}")
+    for i, cell in enumerate(cells):
+        _, sources, _ = check_composes(cell.scenario, cell.strategy, registry, f"cell {cell.id!r}")
+        cells[i] = dataclasses.replace(cell, cost=relative_step_cost(sources))
 
     config = {
         "matrix": {k: v for k, v in table.items() if k != "sweep"},
@@ -421,8 +435,8 @@ def resolve_matrix(
     elif previous_chunk_runs is not None:  # a resumed store keeps its units
         unit_runs = int(previous_chunk_runs)
     else:
-        unit_runs = auto_chunk_runs(table["runs"], len(cells), workers or os.cpu_count() or 1, base.data["scenario"],
-                                    available_memory_bytes())
+        unit_runs = auto_chunk_runs(table["runs"], [c.cost for c in cells], workers or os.cpu_count() or 1,
+                                    base.data["scenario"], available_memory_bytes())
     return MatrixPlan(
         source=source, scenario=base, cells=tuple(cells), sweeps=sweeps, runs=table["runs"], seed=table["seed"],
         output_rate_hz=table["output_rate_hz"], chunk_runs=unit_runs,
@@ -438,17 +452,20 @@ AUTO = "auto"
 FIXED_COST_RUNS = 64.0
 
 
-def auto_chunk_runs(runs: int, cells: int, workers: int, scenario: Mapping[str, Any],
+def auto_chunk_runs(runs: int, cells: int | Sequence[float], workers: int, scenario: Mapping[str, Any],
                     available_bytes: float | None) -> int:
     """The ``"auto"`` unit size: the one that minimises the matrix's modelled wall time.
 
-    With k units per cell of ``n = ceil(runs / k)`` runs, a unit costs ``∝ FIXED_COST_RUNS + n`` (the step's fixed
-    cost and its per-run cost) and ``cells · k`` units run ``workers`` at a time, so the wall time is ``∝
-    ceil(cells·k / workers) · (FIXED_COST_RUNS + n)``: few, large units, but enough to keep every worker busy
-    (the paper matrix on 2 workers: 150 runs; 1 cell on 16 workers: 16 units of 19; 24 cells on 2 workers: one
-    unit per cell). ``n`` is capped so that ``workers`` units fit in half of ``available_bytes`` (None: not
-    capped). Ties go to fewer units.
+    ``cells``: the cells' relative costs per run-step (:attr:`Cell.cost`), or their number (all alike). With k units
+    per cell of ``n = ceil(runs / k)`` runs (the last one what is left), a unit of ``n_u`` runs of a cell of cost
+    ``w`` costs ``w · (FIXED_COST_RUNS + n_u)`` (the step's fixed cost and its per-run cost), and the units are
+    handed to ``workers`` workers longest first, each to the least loaded one (:func:`modelled_wall`): few, large
+    units, but enough to keep every worker busy (the paper matrix on 2 workers: one unit per cell, 300 runs, as
+    its three VD cells cost about twice its two unaided ones; 5 like cells on 2 workers: 150; 1 cell on 16
+    workers: 16 units of 19; 24 cells on 2 workers: one unit per cell). ``n`` is capped so that ``workers`` units
+    fit in half of ``available_bytes`` (None: not capped). Ties go to fewer units.
     """
+    weights = [1.0] * cells if isinstance(cells, int) else [float(w) for w in cells]
     workers = max(1, workers)
     cap = MATRIX_FIELDS["chunk_runs"].maximum
     if available_bytes is not None:
@@ -458,11 +475,21 @@ def auto_chunk_runs(runs: int, cells: int, workers: int, scenario: Mapping[str, 
     best: tuple[float, int] | None = None
     for k in range(k_min, max(k_min, workers) + 1):  # more units per cell than workers never shortens the wall
         n = -(-runs // k)
-        units = cells * -(-runs // n)
-        cost = -(-units // workers) * (FIXED_COST_RUNS + n)
-        if best is None or cost < best[0]:
-            best = (cost, n)
+        sizes = [min(n, runs - start) for start in range(0, runs, n)]
+        wall = modelled_wall([w * (FIXED_COST_RUNS + size) for w in weights for size in sizes], workers)
+        if best is None or wall < best[0] * (1 - 1e-12):  # a tie (to rounding) keeps the fewer, larger units
+            best = (wall, n)
     return best[1]
+
+
+def modelled_wall(unit_costs: Sequence[float], workers: int) -> float:
+    """The wall time of ``unit_costs`` on ``workers`` workers handed out longest first, each unit to the worker that
+    frees first (what the executors do with the units :func:`navbench.study.executors.run_matrix` submits in that
+    order): the largest worker load."""
+    loads = [0.0] * max(1, min(workers, len(unit_costs)))
+    for cost in sorted(unit_costs, reverse=True):
+        heapq.heapreplace(loads, loads[0] + cost)
+    return max(loads)
 
 
 #: Working memory of one run in a work unit, per IMU sample of the mission (bytes): the IMU increments and the other
@@ -516,4 +543,5 @@ def load_matrix(path: str | Path, registry, **overrides: Any) -> MatrixPlan:
 
 
 __all__ = ["AUTO", "Cell", "MatrixPlan", "Sweep", "WorkUnit", "auto_chunk_runs", "available_memory_bytes",
-           "check_unit_memory", "format_value", "load_matrix", "resolve_matrix", "safe_id", "unit_memory_bytes"]
+           "check_unit_memory", "format_value", "load_matrix", "modelled_wall", "resolve_matrix", "safe_id",
+           "unit_memory_bytes"]
