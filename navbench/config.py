@@ -96,16 +96,18 @@ def check_table(path: str, table: Any, schema: Mapping[str, Field]) -> dict[str,
     return out
 
 
-def check_factory_table(path: str, table: Any, factory: Callable[..., Any]) -> dict[str, Any]:
+def check_factory_table(path: str, table: Any, factory: Callable[..., Any],
+                        reserved: tuple[str, ...] = ()) -> dict[str, Any]:
     """Validate a component table against its factory's keyword parameters (names and the defaults' types).
 
     The component itself checks ranges when it is built; this catches misspelt keys and wrong types up front.
+    ``reserved``: parameters the core passes itself, not allowed in the table (nor listed as allowed).
     """
     if not isinstance(table, Mapping):
         raise ConfigError(f"{path} = {table!r}: expected a table")
     params = {
         name: p for name, p in inspect.signature(factory).parameters.items()
-        if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD) and name != "self"
+        if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD) and name != "self" and name not in reserved
     }
     _reject_unknown(path, table, params)
     out = {}

@@ -28,6 +28,6 @@ def navbench_register(registry: Registry) -> None:
     """Add this plugin's components to ``registry`` with :meth:`navbench.registry.Registry.add`.
 
     Called once per plugin manager, after every plugin is loaded. Kinds: ``plant``, ``sensor``, ``propagator``,
-    ``aiding``, ``strategy``, ``metric``, ``report_section``. Ids are short, unique within their kind, and a
-    duplicate is an error naming both plugins — nothing is silently shadowed.
+    ``aiding``, ``estimator``, ``strategy``, ``metric``, ``report_section``, ``scenario``. Ids are short, unique
+    within their kind, and a duplicate is an error naming both plugins — nothing is silently shadowed.
     """

@@ -14,7 +14,7 @@ Block-sparse matrices
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
@@ -324,6 +324,54 @@ class AidingSource(Protocol):
 
     def residual(self, ctx: StepContext) -> AidingResult | None:
         """The residual at step ``ctx.k``, or ``None`` when this source has no sample at this step for any run."""
+        ...
+
+
+@runtime_checkable
+class Estimator(Protocol):
+    """The filter of a strategy (kind ``estimator``): it fuses the error models and the aiding residuals into an
+    estimate of the error state, for ``N`` runs at once. The paper's first-order error-state EKF,
+    :class:`navbench.estimation.ekf.ErrorStateEKF`, is the default (``ekf``, plugin ``navbench_ekf``).
+
+    The core builds one per batch with ``factory(layout=ErrorLayout, P0=(N, n, n), **params)`` (``params``: the
+    strategy's ``estimator`` table less ``id``) and, per filter step, calls :meth:`predict` with the propagator's and
+    the stateful sources' error models, :meth:`update` once per aiding source that has a residual (in the strategy's
+    order), then :meth:`reset` (direct feedback: the INS and the sources remove the returned error estimate). The
+    recording reads :meth:`nees`, :meth:`variances` and ``diverged``. Every aiding source works with every estimator:
+    the contract is the source's (residual, Jacobian, noise, correlation M) of :class:`AidingResult`.
+
+    ``x`` (N, n) and ``P`` (N, n, n) are the error estimate and its covariance in the layout's order (read by
+    diagnostics, and written by the truncated second-order diagnostic of a propagator with ``second_order`` terms);
+    ``diverged`` (N,) bool flags runs the estimator froze (non-finite or lost variance): they are recorded as
+    diverged, never crash the batch.
+    """
+
+    layout: ErrorLayout
+    x: np.ndarray
+    P: np.ndarray
+    diverged: np.ndarray
+
+    def predict(self, model: ErrorModel | Sequence[ErrorModel], dt: float) -> None:
+        """Propagate the estimate and its covariance over ``dt`` s with the continuous model(s) (merged when
+        several: the propagator's base rows and each stateful source's extra rows)."""
+        ...
+
+    def update(self, result: AidingResult) -> Any:
+        """One aiding source's residual; returns the update's statistics per run, an object with ``nis (N,)``,
+        ``applied (N,)`` and ``gated (N,)`` (:class:`navbench.estimation.ekf.UpdateStats`)."""
+        ...
+
+    def reset(self) -> dict[str, np.ndarray]:
+        """The error estimate per block ``{block: (N, size)}`` for the direct-feedback correction, and ``x ← 0``
+        (diverged runs: a zero correction)."""
+        ...
+
+    def nees(self, dx: np.ndarray) -> np.ndarray:
+        """``dxᵀ P⁻¹ dx`` per run ``(N,)`` for a true error ``dx (N, n)`` (layout order); NaN for diverged runs."""
+        ...
+
+    def variances(self) -> np.ndarray:
+        """The diagonal of P ``(N, n)``."""
         ...
 
 

@@ -26,8 +26,8 @@ from navbench.errors import ComponentError, PluginError
 if TYPE_CHECKING:  # pragma: no cover (the CLI imports this module and must start without numpy)
     from navbench import protocols
 
-KINDS: tuple[str, ...] = ("plant", "sensor", "propagator", "aiding", "strategy", "metric", "report_section",
-                          "scenario")
+KINDS: tuple[str, ...] = ("plant", "sensor", "propagator", "aiding", "estimator", "strategy", "metric",
+                          "report_section", "scenario")
 #: The protocol (a class of :mod:`navbench.protocols`) each component kind's built objects satisfy (kinds not listed
 #: are data, or called freely).
 PROTOCOLS: Mapping[str, str] = {
@@ -35,6 +35,7 @@ PROTOCOLS: Mapping[str, str] = {
     "sensor": "Sensor",
     "propagator": "Propagator",
     "aiding": "AidingSource",
+    "estimator": "Estimator",
     "report_section": "ReportSection",
 }
 
@@ -47,7 +48,7 @@ def protocol_of(kind: str) -> type | None:
 
     return getattr(protocols, PROTOCOLS[kind])
 #: Kinds a plugin may name a default of (:meth:`Registry.default`).
-DEFAULT_KINDS: tuple[str, ...] = ("plant", "propagator")
+DEFAULT_KINDS: tuple[str, ...] = ("plant", "propagator", "estimator")
 
 
 def protocol_members(protocol: type) -> tuple[tuple[str, ...], tuple[str, ...]]:
@@ -130,6 +131,12 @@ class Registry:
     def add_aiding(self, id: str, factory: Callable[..., protocols.AidingSource], *, description: str = "") -> None:
         """An aiding source (:class:`navbench.protocols.AidingSource`), built with ``setup=RunSetup(...)``."""
         self._add("aiding", id, factory, description)
+
+    def add_estimator(self, id: str, factory: Callable[..., protocols.Estimator], *, description: str = "",
+                      default: bool = False) -> None:
+        """A filter (:class:`navbench.protocols.Estimator`), built with ``layout=ErrorLayout``, ``P0=(N, n, n)`` and
+        the strategy's ``estimator`` parameters; ``default``: the estimator of a strategy without ``estimator``."""
+        self._add("estimator", id, factory, description, default)
 
     def add_strategy(self, id: str, data: Mapping[str, Any], *, description: str = "") -> None:
         """A strategy, as data (a mapping with ``description``, ``propagator``, ``aiding``; the strategy layer

@@ -1,4 +1,4 @@
-"""Conformance kit for aiding sources (like scikit-learn's ``check_estimator``).
+"""Conformance kit for aiding sources, sensors, plants and estimators (like scikit-learn's ``check_estimator``).
 
 Run every check on your source's factory (the callable you register with ``registry.add("aiding", ...)``)::
 
@@ -106,7 +106,9 @@ __all__ = [
     "Probe",
     "all_checks",
     "check_aiding_source",
+    "ESTIMATOR_LAYOUT",
     "check_batch_independence",
+    "check_estimator",
     "check_extra_states",
     "check_plant",
     "check_plant_batch_independence",
@@ -959,3 +961,131 @@ def check_plant(factory: Callable[..., Any], scenario: Any = None, n_runs: int =
 
 def _qualname(obj: Any) -> str:
     return f"{getattr(obj, '__module__', '?')}.{getattr(obj, '__qualname__', type(obj).__name__)}"
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Estimators
+# ----------------------------------------------------------------------------------------------------------------
+
+#: The kit's estimator layout: the base blocks and one extra block, as a stateful source adds (n = 18).
+ESTIMATOR_LAYOUT = ErrorLayout(BASE_ERROR_BLOCKS).extended((("omega", 3),))
+
+
+def _estimator_problem(n_runs: int, seed: int):
+    """A random linear-Gaussian step of the kit's layout: P₀, two error models (base rows, batched, and extra rows,
+    partly unbatched, sharing no block), a plain residual on (pos, att) and a correlated one on (vel, att, omega,
+    bias_gyro) with M on (vel, att), one run invalid in each (H blocks shared by every run are broadcast, as
+    :class:`~navbench.aiding.SampledAidingSource` hands them over). Scaled like the paper's filter (dt = 0.02 s)."""
+    rng = np.random.default_rng(seed)
+    layout, n = ESTIMATOR_LAYOUT, ESTIMATOR_LAYOUT.size
+    L = rng.normal(size=(n_runs, n, n)) * 0.3 + np.eye(n) * 1.5
+    P0 = L @ np.swapaxes(L, 1, 2)
+
+    def blk(*shape, scale=0.5):
+        return rng.normal(size=shape) * scale
+
+    base = ErrorModel(
+        F={("pos", "vel"): np.broadcast_to(np.eye(3), (n_runs, 3, 3)).copy(), ("vel", "att"): blk(n_runs, 3, 3),
+           ("vel", "bias_acc"): blk(n_runs, 3, 3), ("att", "bias_gyro"): blk(n_runs, 3, 3)},
+        G={("vel", "acc_noise"): blk(n_runs, 3, 3), ("att", "gyro_noise"): blk(n_runs, 3, 3),
+           ("bias_acc", "acc_walk"): np.eye(3), ("bias_gyro", "gyro_walk"): np.eye(3)},
+        psd={"acc_noise": np.full(3, 0.2), "gyro_noise": np.full(3, 0.1), "acc_walk": np.full(3, 1e-3),
+             "gyro_walk": np.full(3, 1e-3)},
+    )
+    extra = ErrorModel(F={("omega", "omega"): blk(3, 3), ("omega", "vel"): blk(n_runs, 3, 3)},
+                       G={("omega", "omega_model"): np.eye(3)}, psd={"omega_model": np.full(3, 0.05)})
+    valid = np.ones(n_runs, bool)
+    valid[-1] = False
+    plain = AidingResult(z=blk(n_runs, 4, scale=1.0), H={"pos": blk(n_runs, 4, 3, scale=1.0),
+                                                                   "att": np.broadcast_to(blk(4, 3), (n_runs, 4, 3))},
+                         R=np.broadcast_to(np.eye(4) * 0.5, (n_runs, 4, 4)).copy(), valid=valid)
+    valid2 = np.ones(n_runs, bool)
+    valid2[0] = False
+    A = blk(n_runs, 6, 6)
+    correlated = AidingResult(
+        z=blk(n_runs, 6, scale=1.0),
+        H={"vel": blk(n_runs, 6, 3, scale=1.0), "att": blk(n_runs, 6, 3), "omega": blk(n_runs, 6, 3),
+           "bias_gyro": np.broadcast_to(blk(6, 3), (n_runs, 6, 3))},
+        R=A @ np.swapaxes(A, 1, 2) + np.eye(6), valid=valid2,
+        cross_cov={"vel": blk(n_runs, 3, 6, scale=0.1), "att": blk(n_runs, 3, 6, scale=0.1)})
+    return layout, P0, [base, extra], [plain, correlated]
+
+
+def check_estimator(factory: Callable[..., Any], params: Mapping[str, Any] | None = None, *, n_runs: int = 5,
+                    seed: int = 0, rtol: float = 1e-6) -> None:
+    """The kit's estimator check: on a linear-Gaussian step every correct filter is the Kalman filter, so the
+    estimator (built as the core builds it, ``factory(layout=…, P0=…, **params)``) must match the paper's EKF
+    (:class:`navbench.estimation.ekf.ErrorStateEKF`, numpy backend) through ``predict`` (two merged models),
+    two ``update`` calls (a plain one and one with a cross-covariance M, each with an invalid run), ``reset`` and a
+    second ``predict``: the returned corrections, ``variances()``, ``nees``, the NIS and ``applied``, to ``rtol``
+    (relative to each quantity's scale; 1e-6 leaves room for another discretisation of the continuous model at
+    dt = 0.02 s: the reference's third-order series differs from the exact one by ~(F dt)⁴/24 ~ 1e-9). Also the
+    protocol's members (:class:`~navbench.protocols.Estimator`), ``x = 0`` after ``reset``, and a diverged run
+    (P with a NaN) flagged and given a zero correction, never an exception. Raises one AssertionError naming what
+    differs."""
+    from navbench.estimation.ekf import ErrorStateEKF
+    from navbench.protocols import Estimator
+    from navbench.registry import missing_members
+
+    layout, P0, models, results = _estimator_problem(n_runs, seed)
+    name = _qualname(factory)
+    est = factory(layout=layout, P0=P0.copy(), **dict(params or {}))
+    missing = missing_members(est, Estimator, built=True)
+    if missing:
+        raise AssertionError(f"check_estimator failed for {name}: it lacks {', '.join(missing)} "
+                             "(navbench.protocols.Estimator)")
+    ref = ErrorStateEKF(layout, P0.copy(), backend="numpy")
+    dt = 0.02
+    problems: list[str] = []
+
+    def compare(what: str, got, want) -> None:
+        got, want = np.asarray(got, float), np.asarray(want, float)
+        if got.shape != want.shape:
+            problems.append(f"{what}: shape {got.shape}, expected {want.shape}")
+            return
+        scale = np.nanmax(np.abs(want)) if np.isfinite(want).any() else 1.0
+        if not np.array_equal(np.isnan(got), np.isnan(want)) or np.nanmax(np.abs(got - want), initial=0.0) > rtol * (
+                scale or 1.0):
+            problems.append(f"{what}: largest difference {np.nanmax(np.abs(got - want), initial=0.0):.3g} against "
+                            f"a scale of {scale:.3g} (rtol {rtol:g})")
+
+    dx_probe = np.random.default_rng(seed + 1).normal(size=(n_runs, layout.size))
+    for filt in (est, ref):
+        filt.predict(models, dt)
+    for i, result in enumerate(results):
+        got, want = est.update(result), ref.update(result)
+        compare(f"update {i + 1}: nis", got.nis, want.nis)
+        if not np.array_equal(np.asarray(got.applied, bool), want.applied):
+            problems.append(f"update {i + 1}: applied {np.asarray(got.applied).tolist()}, expected "
+                            f"{want.applied.tolist()}")
+    compare("nees before reset", est.nees(dx_probe), ref.nees(dx_probe))
+    got_dx, want_dx = est.reset(), ref.reset()
+    for block in layout.names:
+        compare(f"reset()[{block!r}]", got_dx.get(block, np.full_like(want_dx[block], np.nan)), want_dx[block])
+    if np.any(np.asarray(est.x) != 0.0):
+        problems.append("x is not zero after reset()")
+    compare("variances() after the updates", est.variances(), ref.variances())
+    for filt in (est, ref):
+        filt.predict(models, dt)
+    compare("variances() after a second predict", est.variances(), ref.variances())
+    if problems:
+        raise AssertionError(f"check_estimator failed for {name} against the Kalman filter (ErrorStateEKF): "
+                             + "; ".join(problems))
+
+    bad = P0.copy()
+    bad[1, 0, 0] = np.nan  # run 1 starts with a broken covariance: frozen, flagged, a zero correction
+    est = factory(layout=layout, P0=bad, **dict(params or {}))
+    try:
+        est.predict(models, dt)
+        for result in results:
+            est.update(result)
+        dx = est.reset()
+    except Exception as exc:  # noqa: BLE001 - the point is that it must not raise
+        raise AssertionError(f"check_estimator failed for {name}: a run with a NaN in P0 raised "
+                             f"{type(exc).__name__}: {exc} (flag it diverged instead)") from None
+    diverged = np.asarray(est.diverged, bool)
+    if not diverged[1] or diverged[[0, 2]].any():
+        raise AssertionError(f"check_estimator failed for {name}: diverged = {diverged.tolist()} for a NaN in run "
+                             "1's P0 (expected run 1 alone)")
+    if any(np.any(dx[b][1] != 0.0) for b in layout.names):
+        raise AssertionError(f"check_estimator failed for {name}: the diverged run got a non-zero correction")

@@ -89,7 +89,7 @@ def test_a_changed_hook_would_fail():
 
 
 @pytest.mark.parametrize("cls", [protocols.Sensor, protocols.AidingSource, protocols.StatefulAidingSource, Registry,
-                                 protocols.RunSetup], ids=lambda c: c.__name__)
+                                 protocols.RunSetup, protocols.Estimator], ids=lambda c: c.__name__)
 def test_protocol_and_registry_methods_are_documented(cls):
     lines = code_lines()
     missing = [render(m) for m in public_methods(cls) if render(m) not in lines]
@@ -97,7 +97,8 @@ def test_protocol_and_registry_methods_are_documented(cls):
     assert not missing, f"docs/authoring.md lacks these {cls.__name__} signatures: {missing}"
 
 
-@pytest.mark.parametrize("cls", [protocols.Sensor, protocols.AidingSource], ids=lambda c: c.__name__)
+@pytest.mark.parametrize("cls", [protocols.Sensor, protocols.AidingSource, protocols.Estimator],
+                         ids=lambda c: c.__name__)
 def test_protocol_attributes_are_documented(cls):
     lines = code_lines()
     for name, annotation in cls.__annotations__.items():

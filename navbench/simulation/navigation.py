@@ -6,6 +6,8 @@ Per filter step k (moderate rate, e.g. 50 Hz)::
     →  covariance prediction  →  each aiding source in strategy order: residual → (correlated) update
     →  direct-feedback correction (paper eq. 7 and below) of the INS and of the sources' own states  →  reset
 
+The prediction, the updates and the reset are the strategy's estimator's (kind ``estimator``,
+:class:`~navbench.protocols.Estimator`; the paper's error-state EKF unless the strategy names another).
 Components are composed once, before the loop (hooks never run inside it). Outputs are recorded at
 ``output_rate_hz`` as float32: errors against the truth, the filter's 1σ, NEES of the full error state, NIS per
 aiding source, and each source's own diagnostics.
@@ -22,7 +24,6 @@ import numpy as np
 
 from navbench.errors import ConfigError
 from navbench.estimation import so3
-from navbench.estimation.ekf import ErrorStateEKF
 from navbench.protocols import (
     BASE_ERROR_BLOCKS,
     ErrorLayout,
@@ -138,16 +139,32 @@ def compose(scenario: Scenario, strategy: Strategy, streams: RunStreams, registr
 
 
 def check_composes(scenario: Scenario, strategy: Strategy, registry, where: str):
-    """Build the strategy's components for one run (no truth, nothing computed), so that a parameter a component
-    refuses (a range, a missing sensor) is a ConfigError naming ``where`` before any work, not when its cell starts.
-    Returns what :func:`compose` built, ``(propagator, sources, setup)``."""
+    """Build the strategy's components for one run (no truth, nothing computed), the estimator included, so that a
+    parameter a component refuses (a range, a missing sensor) is a ConfigError naming ``where`` before any work, not
+    when its cell starts. Returns what :func:`compose` built, ``(propagator, sources, setup)``."""
     from navbench.errors import NavbenchError
 
     try:
-        return compose(scenario, strategy, RunStreams(0, (0,), scenario.name), registry,
-                       sensor_models(scenario, registry))
+        composed = compose(scenario, strategy, RunStreams(0, (0,), scenario.name), registry,
+                           sensor_models(scenario, registry))
+        extra = tuple(block for src in composed[1] for block in getattr(src, "extra_states", ()))
+        layout = ErrorLayout(BASE_ERROR_BLOCKS).extended(extra)
+        build_estimator(strategy, registry, layout, np.eye(layout.size)[None])
     except NavbenchError as exc:
         raise ConfigError(f"{where}: {exc}") from None
+    return composed
+
+
+def build_estimator(strategy: Strategy, registry, layout: ErrorLayout, P0: np.ndarray):
+    """The strategy's estimator for an error layout and its initial covariance ``P0 (N, n, n)``
+    (:class:`~navbench.protocols.Estimator`; the registry's default when the strategy names none). A parameter the
+    estimator refuses (a ValueError or TypeError when it is built) is a ConfigError naming the strategy's key."""
+    spec = strategy.estimator_spec(registry)
+    try:
+        return registry.create("estimator", spec.id, layout=layout, P0=P0, **spec.params)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"strategies.{strategy.id}.estimator: {spec.id!r} refused {dict(spec.params)!r}: "
+                          f"{exc}") from None
 
 
 def relative_step_cost(sources) -> float:
@@ -199,6 +216,7 @@ class NavigationSystem:
         output_rate_hz: float = 10.0,
     ):
         self.scenario, self.strategy, self.truth, self.streams = scenario, strategy, truth, streams
+        self.registry = registry
         sc = scenario.data["scenario"]
         self.steps_per_update = int(round(sc["imu_rate_hz"] / sc["filter_rate_hz"]))
         self.dt = 1.0 / sc["filter_rate_hz"]
@@ -227,7 +245,13 @@ class NavigationSystem:
                 rs, cs = self.layout.slice(row), self.layout.slice(col)
                 P0[:, rs, cs] = cov
                 P0[:, cs, rs] = np.swapaxes(cov, -1, -2)
-        self.ekf = ErrorStateEKF(self.layout, P0)
+        #: The strategy's filter (kind ``estimator``; the paper's EKF unless the strategy names another).
+        self.estimator = build_estimator(strategy, registry, self.layout, P0)
+
+    @property
+    def ekf(self):
+        """:attr:`estimator`, by its name from before the estimator kind (scripts and benchmarks read it)."""
+        return self.estimator
 
     # ---------------------------------------------------------------------------------------------------------------
     def _true_error(self, i_imu: int) -> dict[str, np.ndarray]:
@@ -264,9 +288,9 @@ class NavigationSystem:
         """Diagnostic (a propagator with ``second_order`` terms): the expected second-order error rates over this
         step, from the predicted P, added to the predicted error mean (a truncated second-order filter); the updates
         and the reset then carry it into the INS like any error estimate. Diverged runs stay frozen."""
-        drift = self.propagator.second_order_drift(self.nav, imu_step, self.ekf.P[:, :15, :15])
-        ok, dt, layout = ~self.ekf.diverged, self.dt, self.layout
-        x = self.ekf.x
+        drift = self.propagator.second_order_drift(self.nav, imu_step, self.estimator.P[:, :15, :15])
+        ok, dt, layout = ~self.estimator.diverged, self.dt, self.layout
+        x = self.estimator.x
         x[ok, layout.slice("pos")] += (0.5 * dt * dt) * drift["vel"][ok]
         x[ok, layout.slice("vel")] += dt * drift["vel"][ok]
         x[ok, layout.slice("att")] += dt * drift["att"][ok]
@@ -295,11 +319,11 @@ class NavigationSystem:
             arrays["euler_err"][:, j] = so3.angle_wrap(
                 so3.euler_from_mat(self.nav.mat_eb) - so3.euler_from_mat(truth.mat_eb[i_imu])
             )
-            diag = np.sqrt(np.clip(self.ekf.variances(), 0.0, None))
+            diag = np.sqrt(np.clip(self.estimator.variances(), 0.0, None))
             arrays["pos_sd"][:, j] = diag[:, 0:3]
             arrays["vel_sd"][:, j] = diag[:, 3:6]
             arrays["att_sd"][:, j] = diag[:, 6:9]
-            arrays["nees"][:, j] = self.ekf.nees(np.concatenate([err[name] for name in layout.names], axis=1))
+            arrays["nees"][:, j] = self.estimator.nees(np.concatenate([err[name] for name in layout.names], axis=1))
             for src in self.sources:
                 for name, value in getattr(src, "diagnostics", lambda _t, _i: {})(truth, i_imu).items():
                     if name not in diagnostics:
@@ -321,7 +345,7 @@ class NavigationSystem:
             else:
                 models = [self.propagator.error_model(self.nav, imu_step)]
             models.extend(src.propagate(ctx) for src in self.stateful)
-            self.ekf.predict(models, self.dt)
+            self.estimator.predict(models, self.dt)
             if second_order:
                 self._add_second_order_mean(imu_step)
             j = k // self.record_every if k % self.record_every == 0 else -1
@@ -329,16 +353,16 @@ class NavigationSystem:
                 result = src.residual(ctx)
                 if result is None:
                     continue
-                stats = self.ekf.update(result)
+                stats = self.estimator.update(result)
                 gated[src.name] += stats.gated
                 if j >= 0:
                     nis[src.name][:, j] = stats.nis
                     nis_dof[src.name][:, j] = np.where(stats.applied, result.z.shape[1], 0)
-            dx = self.ekf.reset()
+            dx = self.estimator.reset()
             self.propagator.correct(self.nav, dx)
             for src in self.stateful:
                 src.correct({b: dx[b] for b, _ in src.extra_states}, ctx)
-            newly = self.ekf.diverged & np.isnan(diverged_at)
+            newly = self.estimator.diverged & np.isnan(diverged_at)
             diverged_at[newly] = k * self.dt
             if j >= 0:
                 record(j, k)
@@ -350,16 +374,17 @@ class NavigationSystem:
             arrays=arrays,
             nis=nis,
             nis_dof=nis_dof,
-            diverged=self.ekf.diverged.copy(),
+            diverged=self.estimator.diverged.copy(),
             diverged_at_s=diverged_at,
             nees_dof=layout.size,
             gated=gated,
             attrs={"strategy": self.strategy.id, "layout": list(layout.blocks),
+                   "estimator": self.strategy.estimator_spec(self.registry).id,
                    # The sensors' declared outages travel with the results (JSON: {sensor id: [[t0, t1], ...]}).
                    "outages_s": json.dumps({sid: [list(w) for w in data.outages_s]
                                             for sid, data in self.sensors.items() if data.outages_s})},
         )
 
 
-__all__ = ["BatchResult", "NavigationSystem", "check_composes", "compose", "inertial_sensor_id", "initial_nav_state",
-           "is_inertial", "measure_sensors", "record_every", "relative_step_cost", "sensor_models"]
+__all__ = ["BatchResult", "NavigationSystem", "build_estimator", "check_composes", "compose", "inertial_sensor_id",
+           "initial_nav_state", "is_inertial", "measure_sensors", "record_every", "relative_step_cost", "sensor_models"]

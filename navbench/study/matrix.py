@@ -266,6 +266,8 @@ def _component_versions(registry, scenario: Scenario, strategy: Strategy) -> dic
     """``kind:id`` → ``plugin version`` of every component a cell uses: an upgraded plugin invalidates the cell."""
     used = [("plant", scenario.data["truth"]["plant"]), ("propagator", strategy.propagator.id)]
     used += [("sensor", s) for s in scenario.data["sensors"]] + [("aiding", a) for a in strategy.aiding_ids]
+    if strategy.estimator is not None:  # the default one is core code (navbench's version is in the hash already)
+        used.append(("estimator", strategy.estimator.id))
     out = {}
     for kind, cid in used:
         comp = registry.get(kind, cid)
@@ -277,11 +279,10 @@ def _strategy_with(strategy: Strategy, param: str, value: Any) -> Strategy:
     root, *rest = param.split(".")
     if root == "propagator":
         spec = strategy.propagator
-        return Strategy(strategy.id, strategy.description, ComponentSpec(spec.id, {**spec.params, rest[0]: value}),
-                        strategy.aiding)
+        return dataclasses.replace(strategy, propagator=ComponentSpec(spec.id, {**spec.params, rest[0]: value}))
     source, key = rest
     aiding = tuple(ComponentSpec(s.id, {**s.params, key: value}) if s.id == source else s for s in strategy.aiding)
-    return Strategy(strategy.id, strategy.description, strategy.propagator, aiding)
+    return dataclasses.replace(strategy, aiding=aiding)
 
 
 def _check_component_param(registry, kind: str, cid: str, key: str, value: Any, where: str) -> None:
