@@ -220,12 +220,37 @@ def test_consistency_and_cost_tables(store, report_dir):
         assert entry.per_run_step_us == pytest.approx(1e6 * compute / (4 * 600), rel=1e-8)
 
 
+def test_the_observability_section_reads_the_phases(report_dir):
+    """Run 0 of every cell, per mission phase (settling, the fixes, the two outages): in an outage no strategy learns
+    anything about position (the magnetometer has no position term, nor has the VD residual: exactly 1), with fixes
+    every position axis is determined better than its prior; the VD filters observe the velocity in the outages, the
+    baseline does not. Both tables and the section are written."""
+    table = pd.read_csv(report_dir / "observability.csv")
+    assert set(table["cell"]) == {"unaided", "vd-l1", "vd-l3"}
+    phases = table.drop_duplicates(["t0_s", "t1_s", "phase"])[["t0_s", "t1_s", "phase"]].values.tolist()
+    assert phases == [[0.0, 2.0, "settling"], [2.0, 3.0, "aided"], [3.0, 5.0, "outage"], [5.0, 7.0, "aided"],
+                      [7.0, 9.0, "outage"], [9.0, 12.0, "aided"]]
+    assert ((table["sd_ratio"] > 0) & (table["sd_ratio"] <= 1.0 + 1e-12)).all()
+    pos = table[table["axis"].str.startswith("pos.")]
+    np.testing.assert_allclose(pos[pos["phase"] == "outage"]["sd_ratio"], 1.0, atol=1e-12)
+    assert (pos[(pos["phase"] == "aided") & (pos["t0_s"] == 5.0)]["sd_ratio"] < 1.0).all()
+    vel = table[table["axis"].str.startswith("vel.") & (table["phase"] == "outage")]
+    assert vel[vel["cell"] == "unaided"]["sd_ratio"].min() > 0.999
+    # 2 s outages inside the first 10 s: the VD residual informs every velocity axis (the least informed one keeps
+    # 0.6-0.8 of its prior here), where the baseline learns nothing.
+    assert vel[vel["cell"] == "vd-l1"]["sd_ratio"].max() < 0.9
+    directions = pd.read_csv(report_dir / "observability_directions.csv")
+    assert len(directions) == 3 * 6 and directions["direction"].str.len().min() > 0
+    summary = (report_dir / "summary.md").read_text()
+    assert "## What the aiding makes observable" in summary and "### vd-l3" in summary
+
+
 def test_index_html_is_self_contained_with_provenance(store, report_dir):
     html = (report_dir / "index.html").read_text()
     assert "<script" not in html and "<link" not in html and "url(" not in html
     # Nothing is fetched: every src is a data URI (a plain <a href> to the web would still be allowed).
     sources = re.findall(r'\bsrc="([^"]*)"', html)
-    assert len(sources) == 10  # Figs. 3-9, NEES, NIS and the forest plot
+    assert len(sources) == 11  # Figs. 3-9, NEES, NIS, the forest plot and the observability heat map
     for src in sources:
         assert src.startswith("data:image/png;base64,")
         assert base64.b64decode(src.split(",", 1)[1])[:8] == b"\x89PNG\r\n\x1a\n"

@@ -19,6 +19,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help="strategy the others are compared with (default: unaided, the paper's baseline)")
     parser.add_argument("--no-mission", action="store_true",
                         help="skip the mission figure (Fig. 3), which needs the scenario's truth")
+    parser.add_argument("--no-observability", action="store_true",
+                        help="skip the observability section (run 0 of each unswept cell stepped again; also "
+                             "skipped with --no-mission)")
     parser.add_argument("--overwrite", action="store_true",
                         help="write over another matrix's report, or into a non-empty directory that is not a report")
     return parser
@@ -40,7 +43,8 @@ def run(args: argparse.Namespace) -> int:
     check_report_out(out, read_manifest(results_dir), args.overwrite)
     registry = None if args.no_mission else load_registry(args)
     report = build_report(results_dir, args.out, registry=registry, baseline=args.baseline,
-                          mission=not args.no_mission, overwrite=args.overwrite)
+                          mission=not args.no_mission, overwrite=args.overwrite,
+                          observability=not (args.no_mission or args.no_observability))
     headline = report.headline
     stated = headline[headline["paper"].notna()] if len(headline) else headline
     counts = report.counts()

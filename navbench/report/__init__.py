@@ -44,7 +44,7 @@ from typing import Any
 
 import numpy as np
 
-from navbench.errors import ConfigError
+from navbench.errors import ConfigError, NavbenchError
 from navbench.study import metrics
 from navbench.study.matrix import STRATEGY_SWEEP_ROOTS
 from navbench.study.store import list_cells, open_cell, read_manifest, read_runs
@@ -919,6 +919,75 @@ def provenance(manifest: Mapping[str, Any], results_dir: Path) -> dict[str, Any]
 
 # -- the report ------------------------------------------------------------------------------------------------------
 
+#: At most this many cells get the observability section (each is one run of its strategy stepped again).
+OBSERVABILITY_MAX_CELLS = 8
+#: The axes the observability tables show (every axis is in observability.csv).
+OBSERVABILITY_AXES = ("pos.n", "pos.e", "pos.d", "vel.n", "vel.e", "vel.d", "att.n", "att.e", "att.d",
+                      "bias_acc.x", "bias_acc.y", "bias_acc.z")
+OBSERVABILITY_INTRO = ("What the aiding makes observable: for run 0 of each unswept cell (the matrix's seed), the "
+                       "information each mission phase's measurements bring about the error state at the phase's "
+                       "start, through the filter's own linearisation (navbench.study.observability), scaled by "
+                       "the filter's prior 1σ. Each entry is the 1σ that the prior and the phase's information "
+                       "leave, as a fraction of the prior: 1.000 = nothing learnt, 0.010 = a hundredfold "
+                       "reduction. att.n, att.e, att.d: the rotation errors about north, east, down; the weakest "
+                       "direction is the eigenvector of the smallest scaled information (λ, in prior variances).")
+
+
+def observability_table(config: Mapping[str, Any], cells: Mapping[str, Mapping[str, Any]], cell_ids: Sequence[str],
+                        registry, settle_s: float, seed: int, max_cells: int = OBSERVABILITY_MAX_CELLS):
+    """``(table, directions)``: per cell, mission phase and error-state axis the 1σ left as a fraction of the prior
+    (``sd_ratio``), and per cell and phase the weakest direction. Cells with swept parameters are left out (their
+    strategy is not the file's), and at most ``max_cells`` cells are analysed."""
+    import pandas as pd
+
+    from navbench.config import content_hash
+    from navbench.simulation.scenario import Scenario
+    from navbench.simulation.strategy import strategy_from_mapping
+    from navbench.study.observability import (
+        describe_direction,
+        mission_phases,
+        record_linearization,
+        window_information,
+    )
+
+    rows, directions = [], []
+    chosen = [cid for cid in cell_ids if not cells[cid].get("params")][:max_cells]
+    for cid in chosen:
+        entry = cells[cid]
+        data = cell_scenario(config, entry)
+        scenario = Scenario(data=data, key=content_hash(data), source="")
+        strategy = strategy_from_mapping(entry["strategy"], config["strategies"][entry["strategy"]], registry)
+        lin = record_linearization(scenario, strategy, registry, run=0, seed=seed)
+        labels = lin.labels()
+        phases = mission_phases(float(data["scenario"]["duration_s"]), settle_s, cell_outages(config, entry))
+        for (phase, window), info in zip(phases, window_information(lin, [w for _, w in phases])):
+            for label, value in zip(labels, info.sd_ratio):
+                rows.append({"cell": cid, "t0_s": window[0], "t1_s": window[1], "phase": phase, "axis": label,
+                             "sd_ratio": float(value)})
+            directions.append({"cell": cid, "t0_s": window[0], "t1_s": window[1], "phase": phase,
+                               "eigenvalue": float(info.eigenvalues[0]),
+                               "direction": describe_direction(info.eigenvectors[:, 0], labels)})
+    columns = ["cell", "t0_s", "t1_s", "phase", "axis", "sd_ratio"]
+    return (pd.DataFrame(rows, columns=columns),
+            pd.DataFrame(directions, columns=["cell", "t0_s", "t1_s", "phase", "eigenvalue", "direction"]))
+
+
+def _observability_blocks(table, directions) -> list[dict[str, Any]]:
+    """Per cell: the headers and rows of its table (phases x shown axes) and its weakest directions."""
+    blocks = []
+    for cid in dict.fromkeys(table["cell"]):
+        sub = table[table["cell"] == cid]
+        shown = [a for a in OBSERVABILITY_AXES if a in set(sub["axis"])]
+        rows = []
+        for (t0, t1, phase), group in sub.groupby(["t0_s", "t1_s", "phase"], sort=False):
+            value = dict(zip(group["axis"], group["sd_ratio"]))
+            weakest = directions[(directions["cell"] == cid) & (directions["t0_s"] == t0)].iloc[0]
+            rows.append([f"{t0:g}–{t1:g}", phase] + [f"{value[a]:.3f}" for a in shown]
+                        + [f"λ = {weakest['eigenvalue']:.3g}: {weakest['direction']}"])
+        blocks.append({"cell": cid, "headers": ["window (s)", "phase", *shown, "weakest direction"], "rows": rows})
+    return blocks
+
+
 @dataclass
 class Report:
     """What :func:`build_report` wrote and computed."""
@@ -944,6 +1013,7 @@ class Report:
     levels: Any = None  #: :func:`level_table` (levels 2, 3 minus level 1 on the same draws)
     #: the reference study the store is compared with (:func:`select_reference`; :data:`NO_REFERENCE`: none)
     reference: Any = NO_REFERENCE
+    observability: Any = None  #: :func:`observability_table` ``(table, directions)``; None when not computed
 
     @property
     def n_differs(self) -> int:
@@ -989,13 +1059,15 @@ def check_report_out(out: Path, manifest: Mapping[str, Any], overwrite: bool = F
 
 
 def build_report(results_dir: str | Path, out_dir: str | Path | None = None, *, registry=None,
-                 baseline: str = DEFAULT_BASELINE, mission: bool = True, overwrite: bool = False) -> Report:
+                 baseline: str = DEFAULT_BASELINE, mission: bool = True, overwrite: bool = False,
+                 observability: bool | None = None) -> Report:
     """Read the store at ``results_dir`` and write the report into ``out_dir`` (default ``results_dir/report``).
 
     registry: components (for the mission figure's truth and sensors; default: the installed plugins) ·
     baseline: strategy the others are compared with · mission: draw Fig. 3 (needs the plant plugin; the truth
-    comes from the cache, else it is recomputed) · overwrite: see :func:`check_report_out`. Raises ConfigError if
-    the store has no complete cell.
+    comes from the cache, else it is recomputed) · observability: the section of what the aiding makes observable
+    (run 0 of each unswept cell stepped again; None: as ``mission``) · overwrite: see :func:`check_report_out`.
+    Raises ConfigError if the store has no complete cell.
     """
     import pandas as pd
 
@@ -1064,6 +1136,13 @@ def build_report(results_dir: str | Path, out_dir: str | Path | None = None, *, 
     cost, sessions = cost_tables(manifest)
     prov = provenance(manifest, results_dir)
     sweep = sweep_table(runs, summaries, manifest["cells"], axes, baseline) if axes else None
+    observed = None
+    if mission if observability is None else observability:
+        try:
+            observed = observability_table(config, manifest["cells"], list(paper_cells) or list(summaries),
+                                           registry or _installed_registry(), settle_s, int(manifest["seed"]))
+        except NavbenchError as exc:  # a report without the section is still a report; say why it is missing
+            notes.append(f"Observability section not computed: {exc}")
 
     out.mkdir(parents=True, exist_ok=True)
     fig_dir = out / "figures"
@@ -1107,6 +1186,10 @@ def build_report(results_dir: str | Path, out_dir: str | Path | None = None, *, 
     tables = [("headline", headline), ("windows", by_window), ("levels", levels), ("paired", paired), ("cells", cells),
               ("consistency", consistency),
               ("cost", cost), ("sessions", sessions)] + ([("sweep", sweep)] if sweep is not None else [])
+    if observed is not None and len(observed[0]):
+        tables += [("observability", observed[0]), ("observability_directions", observed[1])]
+        figures["observability"] = rf.plot_observability(observed[0], fig_dir / "observability.png",
+                                                         OBSERVABILITY_AXES)
     for name, table in tables:
         path = out / f"{name}.csv"
         table.to_csv(path, index=False, float_format="%.10g")
@@ -1114,11 +1197,18 @@ def build_report(results_dir: str | Path, out_dir: str | Path | None = None, *, 
     (out / "provenance.json").write_text(json.dumps(prov, indent=1, default=str) + "\n")
     files.append(out / "provenance.json")
     report = Report(out, files, figures, headline, paired, cells, consistency, cost, sessions, prov, notes,
-                    baseline_cell, sweep, axes, list(paper_cells), baseline, baselines, by_window, levels, reference)
+                    baseline_cell, sweep, axes, list(paper_cells), baseline, baselines, by_window, levels, reference,
+                    observed if observed is not None and len(observed[0]) else None)
     (out / "summary.md").write_text(render_markdown(report, manifest, windows, settle_s))
     (out / "index.html").write_text(render_html(report, manifest, windows, settle_s))
     files += [out / "summary.md", out / "index.html"]
     return report
+
+
+def _installed_registry():
+    from navbench.plugins import load_registry
+
+    return load_registry()
 
 
 def _short(column: str) -> str:
@@ -1507,8 +1597,9 @@ def render_html(report: Report, manifest: Mapping[str, Any], windows: Mapping[st
              f"{_esc(manifest.get('navbench_version'))}.</p>",
              "<nav><a href=\"#headline\">Paper vs navbench</a><a href=\"#figures\">Figures</a>"
              + ("<a href=\"#sweeps\">Sweeps</a>" if report.sweep_axes else "") + "<a href=\"#cells\">"
-             "Cells</a><a href=\"#paired\">Paired comparisons</a><a href=\"#consistency\">Consistency</a><a "
-             "href=\"#cost\">Compute cost</a><a href=\"#provenance\">Provenance</a><a href=\"#definitions\">"
+             "Cells</a><a href=\"#paired\">Paired comparisons</a><a href=\"#consistency\">Consistency</a>"
+             + ("<a href=\"#observability\">Observability</a>" if report.observability is not None else "")
+             + "<a href=\"#cost\">Compute cost</a><a href=\"#provenance\">Provenance</a><a href=\"#definitions\">"
              "Definitions</a></nav>"]
     parts += [f"<p class=\"note\">{_esc(n)}</p>" for n in report.notes]
     parts.append(f"<p class=\"verdict\">{_esc(_summary_sentence(report))}</p>")
@@ -1584,6 +1675,18 @@ def render_html(report: Report, manifest: Mapping[str, Any], windows: Mapping[st
     parts.append(_html_table(headers, _consistency_rows(report.consistency),
                              (False, False) + (True,) * (len(headers) - 2)))
 
+    if report.observability is not None:
+        parts.append(f"<h2 id=\"observability\">What the aiding makes observable</h2><p class=\"small\">"
+                     f"{_esc(OBSERVABILITY_INTRO)}</p>")
+        for block in _observability_blocks(*report.observability):
+            parts.append(f"<h3>{_esc(block['cell'])}</h3>")
+            parts.append(_html_table(block["headers"], block["rows"],
+                                     [False, False] + [True] * (len(block["headers"]) - 3) + [False]))
+        if "observability" in report.figures:
+            parts.append(f"<figure><img src=\"{embed_png(report.figures['observability'])}\" alt=\"1σ left per "
+                         "axis and phase\"><figcaption>The 1σ each phase's measurements leave, as a fraction of the "
+                         "prior (log scale; yellow: nothing learnt).</figcaption></figure>")
+
     parts.append("<h2 id=\"cost\">Compute cost</h2><p class=\"small muted\">Compute time is the sum of the work "
                  "units' time (all workers); wall time is per session. Peak memory is shown where the store "
                  "records it.</p>")
@@ -1650,6 +1753,12 @@ def render_markdown(report: Report, manifest: Mapping[str, Any], windows: Mappin
                                                                               _paired_rows(report.paired)), ""]
     lines += ["## Consistency (NEES, NIS)", "", CONSISTENCY_INTRO, "",
               _md_table(_consistency_headers(report.consistency), _consistency_rows(report.consistency)), ""]
+    if report.observability is not None:
+        lines += ["## What the aiding makes observable", "", OBSERVABILITY_INTRO, ""]
+        for block in _observability_blocks(*report.observability):
+            lines += [f"### {block['cell']}", "", _md_table(block["headers"], block["rows"]), ""]
+        lines += ["![observability](figures/observability.png)", "",
+                  "Every axis: `observability.csv`; the weakest directions: `observability_directions.csv`.", ""]
     lines += ["## Compute cost", "", _md_table(COST_HEADERS, _cost_rows(report.cost)), "",
               _md_table(SESSION_HEADERS, _session_rows(report.sessions)), ""]
     prov = report.provenance
@@ -1663,6 +1772,7 @@ def render_markdown(report: Report, manifest: Mapping[str, Any], windows: Mappin
 __all__ = [
     "DEFAULT_BASELINE", "DIFFERS_THRESHOLD", "NO_REFERENCE", "PROBABILITY", "CellSummary", "NoReference", "PaperClaim",
     "Report", "build_report", "cells_table", "consistency_table", "cost_tables", "differs", "embed_png", "fmt",
-    "headline_table", "match_baseline", "paired_table", "provenance", "relative_difference", "render_html",
+    "headline_table", "match_baseline", "observability_table", "paired_table", "provenance", "relative_difference",
+    "render_html",
     "render_markdown", "select_reference", "summarize_cell", "window_drifts",
 ]

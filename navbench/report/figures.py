@@ -409,3 +409,26 @@ def plot_forest(headline, path: str | Path, threshold: float = 0.30, probability
     ax.set_title("The paper's numeric results, navbench's value relative to the paper's", fontsize=10)
     fig.legend(loc="outside lower center", ncol=3, fontsize=8, frameon=False)
     return save_figure(fig, path)
+
+
+def plot_observability(table, path: str | Path, axes: Sequence[str]) -> Path:
+    """One heat map per cell: the 1σ each mission phase's measurements leave per error-state axis, as a fraction of
+    the prior (log scale, 1e-4 … 1; ``table`` from :func:`navbench.report.observability_table`)."""
+    cells = list(dict.fromkeys(table["cell"]))
+    fig = new_figure(1.2 + 2.6 * len(cells), 4.4)
+    grid_axes = fig.subplots(1, len(cells), sharey=True, squeeze=False)[0]
+    image = None
+    for ax, cid in zip(grid_axes, cells):
+        sub = table[table["cell"] == cid]
+        shown = [a for a in axes if a in set(sub["axis"])]
+        windows = list(dict.fromkeys(zip(sub["t0_s"], sub["t1_s"])))
+        values = np.array([[float(sub[(sub["axis"] == a) & (sub["t0_s"] == t0)]["sd_ratio"].iloc[0])
+                            for t0, _ in windows] for a in shown])
+        image = ax.imshow(np.log10(np.clip(values, 1e-4, 1.0)), vmin=-4, vmax=0, cmap="viridis", aspect="auto")
+        ax.set_xticks(range(len(windows)), [f"{a:g}-{b:g}" for a, b in windows], rotation=45, fontsize=7)
+        ax.set_yticks(range(len(shown)), shown, fontsize=7)
+        ax.set_title(cid, fontsize=9)
+        ax.set_xlabel("phase (s)", fontsize=8)
+    if image is not None:
+        fig.colorbar(image, ax=list(grid_axes), label="log10 (1σ left / prior 1σ)")
+    return save_figure(fig, path)

@@ -143,6 +143,24 @@ def window_information(lin: Linearization, windows_s: Sequence[tuple[float, floa
     return out
 
 
+def mission_phases(duration_s: float, settle_s: float, outages_s) -> list[tuple[str, tuple[float, float]]]:
+    """The mission cut at the settling time and at the sensors' outage windows: ``[(phase, (t0, t1)), ...]`` with
+    phase ``"settling"`` (before ``settle_s``), ``"outage"`` (inside a declared outage) or ``"aided"``."""
+    bounds = {0.0, float(duration_s)}
+    if 0.0 < settle_s < duration_s:
+        bounds.add(float(settle_s))
+    for t0, t1 in outages_s:
+        bounds.update(float(t) for t in (t0, t1) if 0.0 < t < duration_s)
+    edges = sorted(bounds)
+    out = []
+    for t0, t1 in zip(edges[:-1], edges[1:]):
+        mid = 0.5 * (t0 + t1)
+        phase = ("outage" if any(a <= mid <= b for a, b in outages_s) else
+                 "settling" if t1 <= settle_s else "aided")
+        out.append((phase, (t0, t1)))
+    return out
+
+
 def describe_direction(vector: np.ndarray, labels: Sequence[str], keep: float = 0.9) -> str:
     """The largest components of a unit direction, enough to hold ``keep`` of its squared length:
     ``"0.71 att.d − 0.70 bias_gyro.z"``."""
@@ -159,4 +177,4 @@ def describe_direction(vector: np.ndarray, labels: Sequence[str], keep: float = 
 
 
 __all__ = ["AXES", "Linearization", "WindowInformation", "describe_direction", "information_matrix",
-           "record_linearization", "window_information"]
+           "mission_phases", "record_linearization", "window_information"]
