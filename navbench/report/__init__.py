@@ -924,8 +924,8 @@ OBSERVABILITY_MAX_CELLS = 8
 #: The axes the observability tables show (every axis is in observability.csv).
 OBSERVABILITY_AXES = ("pos.n", "pos.e", "pos.d", "vel.n", "vel.e", "vel.d", "att.n", "att.e", "att.d",
                       "bias_acc.x", "bias_acc.y", "bias_acc.z")
-OBSERVABILITY_INTRO = ("What the aiding makes observable: for run 0 of each unswept cell (the matrix's seed), the "
-                       "information each mission phase's measurements bring about the error state at the phase's "
+OBSERVABILITY_INTRO = ("For run 0 of each unswept cell (the matrix's seed): the information each mission phase's "
+                       "measurements bring about the error state at the phase's "
                        "start, through the filter's own linearisation (navbench.study.observability), scaled by "
                        "the filter's prior 1σ. Each entry is the 1σ that the prior and the phase's information "
                        "leave, as a fraction of the prior: 1.000 = nothing learnt, 0.010 = a hundredfold "
