@@ -169,6 +169,19 @@ class ErrorModel:
 
 
 @dataclass
+class PropagationStep:
+    """What a filter step's INS propagation started from, for an estimator that propagates the error itself
+    (:meth:`Estimator.predict_nonlinear <navbench.protocols.Estimator>`): ``nav`` the a-posteriori estimate at the
+    step's start (N runs; not to be modified), ``dtheta_b, dvel_b`` (N, K, 3) the raw IMU increments of the step,
+    ``propagator`` the batch's INS (its optional ``propagate_errors(nav, dtheta_b, dvel_b, dx)``)."""
+
+    nav: NavState
+    dtheta_b: np.ndarray
+    dvel_b: np.ndarray
+    propagator: Any
+
+
+@dataclass
 class AidingResult:
     """One aiding source's contribution at one filter step, for ``N`` runs and ``m`` residual rows.
 
@@ -308,6 +321,11 @@ class Propagator(Protocol):
         """Direct feedback: remove the error estimate ``{base block: (N, 3)}`` from ``nav`` (in place)."""
         ...
 
+    # Optional (read with getattr; the strapdown plugin has it): ``propagate_errors(nav, dtheta_b, dvel_b, dx)``, the
+    # exact noise-free error dynamics over one cycle for S error samples per run, ``dx {base block: (N, S, 3)}`` →
+    # the same shape: the propagated estimate's error against each sample's propagated true-state hypothesis
+    # ``nav ⊖ dx`` (what a sigma-point estimator needs; see navbench_strapdown.StrapdownINS.propagate_errors).
+
     def true_error(self, nav: NavState, truth: Truth, index: int, inertial: SensorData) -> dict[str, np.ndarray]:
         """``{base block: (N, 3)}``, the error of ``nav`` against truth sample ``index`` (the inertial sensor's
         ``truth`` gives the biases), in the definition :meth:`error_model` linearises."""
@@ -344,6 +362,11 @@ class Estimator(Protocol):
     diagnostics, and written by the truncated second-order diagnostic of a propagator with ``second_order`` terms);
     ``diverged`` (N,) bool flags runs the estimator froze (non-finite or lost variance): they are recorded as
     diverged, never crash the batch.
+
+    Optional: ``predict_nonlinear(models, dt, step)``. An estimator that has it is called with it instead of
+    :meth:`predict`, with the :class:`PropagationStep` the INS started from (a sigma-point filter propagates its
+    samples of the error through the INS itself, with the propagator's optional ``propagate_errors``); ``models``
+    still give the extra states' rows and every process noise.
     """
 
     layout: ErrorLayout

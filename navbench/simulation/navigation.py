@@ -30,6 +30,7 @@ from navbench.protocols import (
     InertialNoise,
     InertialSensor,
     NavState,
+    PropagationStep,
     RunSetup,
     SensorData,
     StatefulAidingSource,
@@ -336,8 +337,10 @@ class NavigationSystem:
         K = self.steps_per_update
         second_order = bool(getattr(self.propagator, "second_order", ()))
         at_truth = getattr(self.propagator, "linearize_at", "estimate") == "truth"
+        nonlinear = getattr(self.estimator, "predict_nonlinear", None)  # an estimator that propagates errors itself
         for k in range(1, self.n_steps + 1):
             i0, i1 = (k - 1) * K, k * K
+            nav_before = self.nav  # propagate returns a new state; this one stays the step's a-posteriori start
             self.nav, imu_step = self.propagator.propagate(self.nav, dtheta_all[:, i0:i1], dvel_all[:, i0:i1])
             ctx = StepContext(k, k * self.dt, self.nav, imu_step, self.sensors, layout)
             if at_truth:  # diagnostic ideal EKF: the INS Jacobians at the true state
@@ -345,7 +348,11 @@ class NavigationSystem:
             else:
                 models = [self.propagator.error_model(self.nav, imu_step)]
             models.extend(src.propagate(ctx) for src in self.stateful)
-            self.estimator.predict(models, self.dt)
+            if nonlinear is not None:
+                nonlinear(models, self.dt, PropagationStep(nav_before, dtheta_all[:, i0:i1], dvel_all[:, i0:i1],
+                                                           self.propagator))
+            else:
+                self.estimator.predict(models, self.dt)
             if second_order:
                 self._add_second_order_mean(imu_step)
             j = k // self.record_every if k % self.record_every == 0 else -1

@@ -546,6 +546,38 @@ class StrapdownINS:
         }
         return ErrorModel(F=F, G=G, psd=dict(self.psd))
 
+    def propagate_errors(self, nav: NavState, dtheta_b: np.ndarray, dvel_b: np.ndarray,
+                         dx: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The exact (nonlinear, noise-free) error dynamics over one cycle, for ``S`` error samples per run: what a
+        sigma-point filter propagates (optional :class:`~navbench.protocols.Propagator` capability).
+
+        ``nav`` (N runs) is the estimate at the cycle's start, ``dtheta_b, dvel_b`` (N, K, 3) the cycle's raw
+        increments, ``dx`` ``{base block: (N, S, 3)}`` errors (estimate − truth). Each sample's true-state hypothesis
+        is ``x = nav ⊖ dx`` (:meth:`correct`: the state whose error is dx); it and the estimate are propagated with
+        the same raw increments, each removing its own biases (a hypothesis's bias is the true bias), and the result
+        is the error of the propagated estimate against each propagated hypothesis, in :meth:`true_error`'s
+        definition: ``{block: (N, S, 3)}``. A zero dx gives exactly zero.
+        """
+        n_runs = nav.n_runs
+        n_samples = next(iter(dx.values())).shape[1]
+        # The hypotheses as one batch of N·S runs (run-major: sample s of run r at r·S + s).
+        hyp = NavState(*(np.repeat(getattr(nav, f), n_samples, axis=0)
+                         for f in ("pos_e", "vel_e", "mat_eb", "bias_acc_b", "bias_gyro_b")))
+        self.correct(hyp, {block: np.asarray(dx[block], float).reshape(n_runs * n_samples, 3)
+                           for block in ("pos", "vel", "att", "bias_acc", "bias_gyro")})
+        hyp_next, _ = self.propagate(hyp, np.repeat(dtheta_b, n_samples, axis=0), np.repeat(dvel_b, n_samples, axis=0))
+        est_next, _ = self.propagate(nav, dtheta_b, dvel_b)
+        est = NavState(*(np.repeat(getattr(est_next, f), n_samples, axis=0)
+                         for f in ("pos_e", "vel_e", "mat_eb", "bias_acc_b", "bias_gyro_b")))
+        err = {
+            "pos": est.pos_e - hyp_next.pos_e,
+            "vel": est.vel_e - hyp_next.vel_e,
+            "att": log_so3(est.mat_eb @ np.swapaxes(hyp_next.mat_eb, 1, 2)),
+            "bias_acc": est.bias_acc_b - hyp_next.bias_acc_b,
+            "bias_gyro": est.bias_gyro_b - hyp_next.bias_gyro_b,
+        }
+        return {block: value.reshape(n_runs, n_samples, 3) for block, value in err.items()}
+
     def second_order_drift(self, nav: NavState, imu: ImuStep, P_base: np.ndarray) -> dict[str, np.ndarray]:
         """Expected value of the second-order error dynamics eq. (3) drops, ``{"vel": (N, 3), "att": (N, 3)}``.
 

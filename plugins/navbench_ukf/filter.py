@@ -1,0 +1,128 @@
+"""An error-state unscented filter: the INS error's prediction through the nonlinear strapdown error dynamics.
+
+The paper's EKF propagates the error covariance with the first-order model of eq. (3), which drops the products of
+errors (the attitude error times the 12 mg accelerometer bias, the quadratic attitude terms): the terms behind the
+unaided filter's NEES excess over 30–50 s (``docs/results-morgado2014.md``). This filter predicts with sigma points
+instead (van der Merwe's scaled set, ``2n + 1`` points of the error state): every point's base blocks go through
+the INS itself (the propagator's ``propagate_errors``: the point's true-state hypothesis ``x̂ ⊖ δx`` and the estimate
+integrated with the same raw increments, and the error between them), the extra blocks of the stateful sources
+through their own linear rows (the same discrete transition ``Φ`` as the EKF's), and the process noise is added as
+the EKF's ``Qd``::
+
+    χ_i = x ± √((n + λ) P) columns,   Y_i = f(χ_i),   x⁻ = Σ Wm_i Y_i,   P⁻ = Σ Wc_i (Y_i − x⁻)(Y_i − x⁻)ᵀ + Qd
+
+The update, the reset, the NEES and the divergence screens are the paper EKF's (:class:`ErrorStateEKF`, which this
+class extends): the measurement models are the sources' linear ones, so the correlated update with M (the VD's
+Remark 1) is unchanged, and the predicted mean ``x⁻`` (no longer zero: the second-order drift of the error) enters
+it and is fed back like any estimate. On a linear model every sigma-point filter is the Kalman filter: the kit's
+``check_estimator`` holds this one to the EKF there, and the prediction to filterpy's ``UnscentedKalmanFilter``
+with the same points on a nonlinear one (``tests/test_ukf.py``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from navbench.errors import ConfigError
+from navbench.estimation.ekf import ErrorStateEKF, discretize_taylor, merge_models, model_to_dense
+from navbench.protocols import BASE_ERROR_BLOCKS, ErrorModel, PropagationStep
+
+
+def merwe_weights(n: int, alpha: float, beta: float, kappa: float) -> tuple[float, np.ndarray, np.ndarray]:
+    """``(n + λ, Wm, Wc)`` of van der Merwe's scaled sigma points (2n + 1 weights each), as filterpy's
+    ``MerweScaledSigmaPoints``: ``λ = α²(n + κ) − n``, ``Wm_0 = λ/(n + λ)``, ``Wc_0 = Wm_0 + 1 − α² + β``, the others
+    ``1 / (2(n + λ))``."""
+    lam = alpha**2 * (n + kappa) - n
+    c = n + lam
+    wm = np.full(2 * n + 1, 0.5 / c)
+    wc = wm.copy()
+    wm[0] = lam / c
+    wc[0] = lam / c + (1.0 - alpha**2 + beta)
+    return c, wm, wc
+
+
+class UnscentedErrorStateFilter(ErrorStateEKF):
+    """Error-state unscented filter of ``N`` runs: the sigma-point prediction above, the paper EKF's update.
+
+    alpha, beta, kappa: the scaled sigma points' parameters (default 1, 2, 0: the points at ±√n σ, a zero-weight
+    centre for the mean and weight 2 for the covariance, the Gaussian-optimal β). Other parameters as
+    :class:`ErrorStateEKF` (``backend`` is the update's; the prediction is numpy).
+    """
+
+    def __init__(self, layout, P0, n_runs: int | None = None, *, alpha: float = 1.0, beta: float = 2.0,
+                 kappa: float = 0.0, pd_check_every: int = 50, chunk_runs: int = 128, backend: str | None = None):
+        n = layout.size
+        if not (isinstance(alpha, (int, float)) and 0.0 < alpha <= 1.0):
+            raise ConfigError(f"estimator ukf: alpha = {alpha!r}: expected 0 < alpha <= 1")
+        if not (isinstance(kappa, (int, float)) and n + kappa > 0):
+            raise ConfigError(f"estimator ukf: kappa = {kappa!r}: expected kappa > -{n} (the state has {n} entries)")
+        if not (isinstance(beta, (int, float)) and beta >= 0.0):
+            raise ConfigError(f"estimator ukf: beta = {beta!r}: expected beta >= 0")
+        super().__init__(layout, P0, n_runs, pd_check_every=pd_check_every, chunk_runs=chunk_runs, backend=backend)
+        self.alpha, self.beta, self.kappa = float(alpha), float(beta), float(kappa)
+        self._scale, self.wm, self.wc = merwe_weights(n, self.alpha, self.beta, self.kappa)
+        names = layout.names
+        base = tuple(name for name, _ in BASE_ERROR_BLOCKS)
+        if names[:len(base)] != base:
+            raise ConfigError(f"estimator ukf: the error state must start with the base blocks {base}; got {names}")
+        self._base = sum(size for _, size in BASE_ERROR_BLOCKS)
+
+    def predict_nonlinear(self, model, dt: float, step: PropagationStep) -> None:
+        """The sigma-point prediction over ``dt`` s from the INS step ``step`` (see the module docstring)."""
+        propagate_errors = getattr(step.propagator, "propagate_errors", None)
+        if propagate_errors is None:
+            raise ConfigError(f"estimator ukf needs a propagator with propagate_errors; "
+                              f"{type(step.propagator).__name__} has none")
+        merged = model if isinstance(model, ErrorModel) else merge_models(model)
+        n_runs, n, nb = self.n_runs, self.layout.size, self._base
+        F, Qc = model_to_dense(merged, self.layout, n_runs)
+        Phi, Qd = discretize_taylor(F, Qc, dt)
+        P, x = self._read_P(), self.x
+        live = ~self.diverged
+        with np.errstate(invalid="ignore", over="ignore"):
+            scaled = self._scale * np.where(live[:, None, None], P, np.eye(n))
+            try:
+                root = np.linalg.cholesky(scaled)  # (N, n, n) lower: its columns are the points' offsets
+                pd = np.ones(n_runs, bool)
+            except np.linalg.LinAlgError:
+                root, pd = _cholesky_runs(scaled)
+            offsets = np.swapaxes(root, 1, 2)  # (N, n, n): row j = column j of the root
+            points = np.concatenate([x[:, None, :], x[:, None, :] + offsets, x[:, None, :] - offsets], axis=1)
+            blocks = {name: points[:, :, self.layout.slice(name)] for name, _ in BASE_ERROR_BLOCKS}
+            moved = propagate_errors(step.nav, step.dtheta_b, step.dvel_b, blocks)
+            Y = np.empty_like(points)
+            for name, _ in BASE_ERROR_BLOCKS:
+                Y[:, :, self.layout.slice(name)] = moved[name]
+            if n > nb:  # the stateful sources' extra blocks: their own linear rows of Φ
+                Y[:, :, nb:] = points @ np.swapaxes(Phi[:, nb:, :], 1, 2)
+            mean = np.einsum("s,nsi->ni", self.wm, Y)
+            dev = Y - mean[:, None, :]
+            P_new = np.einsum("s,nsi,nsj->nij", self.wc, dev, dev) + Qd
+            P_new = 0.5 * (P_new + np.swapaxes(P_new, 1, 2))
+            ok = live & pd & np.isfinite(mean).all(axis=1) & np.isfinite(P_new).reshape(n_runs, -1).all(axis=1)
+            ok &= (np.diagonal(P_new, axis1=1, axis2=2) > 0).all(axis=1)
+        self.diverged |= live & ~ok
+        P_keep = np.where(ok[:, None, None], P_new, P)
+        x_keep = np.where(ok[:, None], mean, x)
+        self.P = P_keep
+        self.x[...] = x_keep
+        self._n_predicts += 1
+        if self.pd_check_every and self._n_predicts % self.pd_check_every == 0:
+            self._check_pd()
+
+
+def _cholesky_runs(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-run Cholesky of ``A (N, n, n)``: the factor (identity where a run's A is not positive definite) and which
+    runs were."""
+    out = np.empty_like(A)
+    pd = np.ones(A.shape[0], bool)
+    for r in range(A.shape[0]):
+        try:
+            out[r] = np.linalg.cholesky(A[r])
+        except np.linalg.LinAlgError:
+            out[r] = np.eye(A.shape[1])
+            pd[r] = False
+    return out, pd
+
+
+__all__ = ["UnscentedErrorStateFilter", "merwe_weights"]
