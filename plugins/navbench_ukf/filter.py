@@ -95,9 +95,9 @@ class UnscentedErrorStateFilter(ErrorStateEKF):
                 Y[:, :, self.layout.slice(name)] = moved[name]
             if n > nb:  # the stateful sources' extra blocks: their own linear rows of Φ
                 Y[:, :, nb:] = points @ np.swapaxes(Phi[:, nb:, :], 1, 2)
-            mean = np.einsum("s,nsi->ni", self.wm, Y)
+            mean = self.wm @ Y  # (N, n): Σ Wm_s Y_s
             dev = Y - mean[:, None, :]
-            P_new = np.einsum("s,nsi,nsj->nij", self.wc, dev, dev) + Qd
+            P_new = np.swapaxes(dev * self.wc[:, None], 1, 2) @ dev + Qd  # Σ Wc_s dev_s dev_sᵀ, one batched product
             P_new = 0.5 * (P_new + np.swapaxes(P_new, 1, 2))
             ok = live & pd & np.isfinite(mean).all(axis=1) & np.isfinite(P_new).reshape(n_runs, -1).all(axis=1)
             ok &= (np.diagonal(P_new, axis1=1, axis2=2) > 0).all(axis=1)
