@@ -88,3 +88,15 @@ def test_usbl_outages_leave_position_unobserved_and_fixes_observe_it(mission):
     pos = lin.layout.slice("pos")
     assert (fixes.sd_ratio[pos] < 0.5).all(), fixes.sd_ratio[pos]
     np.testing.assert_allclose(outage.sd_ratio[pos], 1.0, atol=1e-12)
+
+
+def test_an_estimator_that_propagates_itself_is_recorded_too(mission):
+    """The recorder passes the loop's nonlinear prediction through (the UKF's) and still keeps the filter's
+    linearisation: one Φ per step and the same applied updates as under the EKF, on the same run."""
+    scenario, registry = mission
+    aiding = [{"id": "usbl_tight"}, {"id": "magnetometer"}]
+    ekf = record_linearization(scenario, strategy_from_mapping("e", {"aiding": aiding}, registry), registry, seed=3)
+    ukf = record_linearization(scenario, strategy_from_mapping("u", {"aiding": aiding, "estimator": {"id": "ukf"}},
+                                                               registry), registry, seed=3)
+    assert ukf.phi.shape == ekf.phi.shape == (600, 15, 15)
+    assert [k for k, _, _ in ukf.updates] == [k for k, _, _ in ekf.updates]

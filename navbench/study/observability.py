@@ -65,11 +65,20 @@ class _Recorder:
     def __getattr__(self, name):
         return getattr(self._inner, name)
 
-    def predict(self, model, dt):
+    def _record(self, model, dt) -> None:
         merged = model if isinstance(model, ErrorModel) else merge_models(model)
         F, Qc = model_to_dense(merged, self._layout, self._inner.x.shape[0])
         self.phi.append(discretize_taylor(F[:1], Qc[:1], dt)[0][0])
+
+    def predict(self, model, dt):
+        self._record(model, dt)
         return self._inner.predict(model, dt)
+
+    def predict_nonlinear(self, model, dt, step):
+        # The loop calls this one whenever it exists; an estimator without its own goes on with predict.
+        self._record(model, dt)
+        inner = getattr(self._inner, "predict_nonlinear", None)
+        return inner(model, dt, step) if inner is not None else self._inner.predict(model, dt)
 
     def update(self, result):
         stats = self._inner.update(result)
