@@ -560,6 +560,13 @@ def test_units_go_out_longest_first(registry):
 
     recorder = Recorder()
     run_matrix(plan, Store(), recorder, registry)
+    # An estimator declares its own cost factor: the UKF's cell weighs 6x its EKF twin's.
+    ukf = plan_of(matrix_text(("unaided", "u-ukf"), runs=2, extra="""
+        [strategies.u-ukf]
+        estimator = { id = "ukf" }
+        aiding = [{ id = "usbl_tight" }, { id = "magnetometer" }]
+        """), registry)
+    assert ukf.cell("u-ukf").cost == 6.0 * ukf.cell("unaided").cost
     assert recorder.order == [("vd-l0", (0, 1, 2, 3)), ("vd-l1", (0, 1, 2, 3)), ("vd-l0", (4, 5)), ("vd-l1", (4, 5)),
                               ("unaided", (0, 1, 2, 3)), ("unaided", (4, 5))]
 

@@ -142,7 +142,8 @@ def compose(scenario: Scenario, strategy: Strategy, streams: RunStreams, registr
 def check_composes(scenario: Scenario, strategy: Strategy, registry, where: str):
     """Build the strategy's components for one run (no truth, nothing computed), the estimator included, so that a
     parameter a component refuses (a range, a missing sensor) is a ConfigError naming ``where`` before any work, not
-    when its cell starts. Returns what :func:`compose` built, ``(propagator, sources, setup)``."""
+    when its cell starts. Returns what :func:`compose` built and the estimator, ``(propagator, sources, setup,
+    estimator)``, each for one run."""
     from navbench.errors import NavbenchError
 
     try:
@@ -150,10 +151,10 @@ def check_composes(scenario: Scenario, strategy: Strategy, registry, where: str)
                            sensor_models(scenario, registry))
         extra = tuple(block for src in composed[1] for block in getattr(src, "extra_states", ()))
         layout = ErrorLayout(BASE_ERROR_BLOCKS).extended(extra)
-        build_estimator(strategy, registry, layout, np.eye(layout.size)[None])
+        estimator = build_estimator(strategy, registry, layout, np.eye(layout.size)[None])
     except NavbenchError as exc:
         raise ConfigError(f"{where}: {exc}") from None
-    return composed
+    return (*composed, estimator)
 
 
 def build_estimator(strategy: Strategy, registry, layout: ErrorLayout, P0: np.ndarray):
@@ -168,15 +169,18 @@ def build_estimator(strategy: Strategy, registry, layout: ErrorLayout, P0: np.nd
                           f"{exc}") from None
 
 
-def relative_step_cost(sources) -> float:
+def relative_step_cost(sources, estimator=None) -> float:
     """A structural estimate of what one run-step of a strategy costs, relative to other strategies: ``n² (1 + s)``
     for an error state of ``n`` entries (the base blocks and the sources' extra states) and ``s`` aiding sources (the
-    covariance prediction and one update per source each touch the n x n covariance). For planning only (the order
-    and size of a matrix's work units): it never changes a number. Measured against it (``benchmarks/matrix.md``):
-    the paper's ``vd-l*`` cells cost 2.2x an ``unaided`` cell per run-step, the estimate says 1.9x."""
+    covariance prediction and one update per source each touch the n x n covariance), times the estimator's own
+    ``relative_step_cost`` attribute where it declares one (its cost per run-step against the paper's EKF's; the
+    ``ukf`` declares 6). For planning only (the order and size of a matrix's work units): it never changes a number.
+    Measured against it (``benchmarks/matrix.md``): the paper's ``vd-l*`` cells cost 2.2x an ``unaided`` cell per
+    run-step, the estimate says 1.9x."""
     extra = tuple(block for src in sources for block in getattr(src, "extra_states", ()))
     n = ErrorLayout(BASE_ERROR_BLOCKS).extended(extra).size
-    return float(n * n * (1 + len(sources)))
+    factor = float(getattr(estimator, "relative_step_cost", 1.0))
+    return float(n * n * (1 + len(sources))) * factor
 
 
 def initial_nav_state(scenario: Scenario, truth: Truth, streams: RunStreams) -> tuple[NavState, np.ndarray]:

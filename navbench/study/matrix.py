@@ -419,8 +419,8 @@ def resolve_matrix(
     from navbench.simulation.navigation import check_composes, relative_step_cost
 
     for i, cell in enumerate(cells):
-        _, sources, _ = check_composes(cell.scenario, cell.strategy, registry, f"cell {cell.id!r}")
-        cells[i] = dataclasses.replace(cell, cost=relative_step_cost(sources))
+        _, sources, _, estimator = check_composes(cell.scenario, cell.strategy, registry, f"cell {cell.id!r}")
+        cells[i] = dataclasses.replace(cell, cost=relative_step_cost(sources, estimator))
 
     config = {
         "matrix": {k: v for k, v in table.items() if k != "sweep"},

@@ -49,6 +49,10 @@ class UnscentedErrorStateFilter(ErrorStateEKF):
     :class:`ErrorStateEKF` (``backend`` is the update's; the prediction is numpy).
     """
 
+    #: Cost per run-step against the paper's EKF, for the matrix planner (``benchmarks/estimators.md``: 4.9x with
+    #: the VD source, 7.0x without, on the paper's mission).
+    relative_step_cost = 6.0
+
     def __init__(self, layout, P0, n_runs: int | None = None, *, alpha: float = 1.0, beta: float = 2.0,
                  kappa: float = 0.0, pd_check_every: int = 50, chunk_runs: int = 128, backend: str | None = None):
         n = layout.size
