@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -119,7 +120,8 @@ class SampledAidingSource(ABC):
         valid = data.valid[:, s]
         if self.none_when_all_invalid and not np.any(valid):
             return None
-        z, H, R, *rest = self.measurement(ctx, {key: values[:, s] for key, values in data.values.items()})
+        sample = {key: values[:, s] for key, values in data.values.items()}
+        z, H, R, *rest = self.measurement(ctx, sample)
         n, m = z.shape
         if m != self.n_rows:
             raise ValueError(f"{type(self).__name__}.measurement gave {m} residual rows; the source declared "
@@ -136,14 +138,34 @@ class SampledAidingSource(ABC):
         all_valid = bool(valid.all())
         if self.none_when_all_invalid and not all_valid and not valid.any():
             return None
+        measure = self._measure_function(ctx, sample) if not self.extra_states else None
         if all_valid:  # the common step: nothing to mask, the measurement's arrays go on as they are
-            return AidingResult(z=z, H=H, R=R, valid=valid, cross_cov=cross_cov, gate=self.gate)
+            return AidingResult(z=z, H=H, R=R, valid=valid, cross_cov=cross_cov, gate=self.gate, measure=measure)
         z = np.where(valid[:, None], z, 0.0)
         mask = valid[:, None, None]
         H = {block: np.where(mask, h, 0.0) for block, h in H.items()}
         R = np.where(mask, R, np.eye(m))
         cross_cov = {block: np.where(mask, c, 0.0) for block, c in cross_cov.items()}
-        return AidingResult(z=z, H=H, R=R, valid=valid, cross_cov=cross_cov, gate=self.gate)
+        return AidingResult(z=z, H=H, R=R, valid=valid, cross_cov=cross_cov, gate=self.gate, measure=measure)
+
+    def _measure_function(self, ctx: StepContext, sample: Mapping[str, np.ndarray]):
+        """:attr:`AidingResult.measure` of this step: :meth:`measurement` at the states ``ctx.nav ⊖ dx`` (the
+        propagator's ``correct``), S samples per run at once (a batch of N·S runs, run-major); None without a
+        propagator in the context. Invalid runs give whatever the measurement gives: the filter skips them."""
+        propagator = getattr(ctx, "propagator", None)
+        if propagator is None:
+            return None
+
+        def measure(dx: Mapping[str, np.ndarray]) -> np.ndarray:
+            n_runs, n_samples = next(iter(dx.values())).shape[:2]
+            nav = ctx.nav.take(np.repeat(np.arange(n_runs), n_samples))
+            propagator.correct(nav, {block: np.asarray(d, float).reshape(n_runs * n_samples, -1)
+                                     for block, d in dx.items()})
+            values = {key: np.repeat(v, n_samples, axis=0) for key, v in sample.items()}
+            z = self.measurement(replace(ctx, nav=nav), values)[0]
+            return np.asarray(z, float).reshape(n_runs, n_samples, -1)
+
+        return measure
 
     def diagnostics(self, truth: Truth, index: int) -> dict[str, np.ndarray]:
         """The source's own variables ``{name: (N, ...)}`` at truth sample ``index``, recorded with the filter's

@@ -189,7 +189,11 @@ class AidingResult:
     cross_cov {block: (N, size, m)}: ``M = E[w_{k-1} v_kᵀ]`` between the process noise of the interval that ended
     at this step and this residual's noise (paper Remark 1; empty when uncorrelated) · valid (N,) bool: runs with
     no usable measurement are skipped, never fed NaN · gate: NIS threshold above which a run's residual is rejected
-    (``inf``: no gating).
+    (``inf``: no gating) · measure: optional, the residual as a function of the error, for estimators that evaluate
+    the measurement model at samples of the error (a sigma-point update): ``measure(dx)`` with ``dx {base block:
+    (N, S, 3)}`` error samples (estimate − truth) gives ``(N, S, m)``, the residual the source would form if the
+    truth were the a-priori estimate minus that error (``z`` itself at ``dx = 0``). None: only ``H`` (the linear
+    model) is known; :class:`navbench.aiding.SampledAidingSource` sets it for sources without extra states.
     """
 
     z: np.ndarray
@@ -198,11 +202,14 @@ class AidingResult:
     valid: np.ndarray
     cross_cov: dict[str, np.ndarray] = field(default_factory=dict)
     gate: float = float("inf")
+    measure: Any = None
 
 
 @dataclass
 class StepContext:
-    """Everything an aiding source may read at filter step ``k`` (after the INS propagated to ``time_s``)."""
+    """Everything an aiding source may read at filter step ``k`` (after the INS propagated to ``time_s``);
+    ``propagator``: the batch's INS (its ``correct`` forms the state of a given error: what
+    :attr:`AidingResult.measure` needs), None where a caller builds a context without one."""
 
     k: int
     time_s: float
@@ -210,6 +217,7 @@ class StepContext:
     imu: ImuStep
     sensors: Mapping[str, SensorData]
     layout: ErrorLayout
+    propagator: Any = None
 
 
 @runtime_checkable

@@ -160,3 +160,134 @@ def test_bad_parameters_and_a_propagator_without_error_propagation_are_config_er
     ukf = UnscentedErrorStateFilter(LAYOUT, np.eye(LAYOUT.size)[None])
     with pytest.raises(ConfigError, match=r"^estimator ukf needs a propagator with propagate_errors; object has none"):
         ukf.predict_nonlinear([], 0.02, PropagationStep(None, None, None, object()))
+
+
+def _linear_measure(z, H_dense):
+    """``measure`` of a linear model: the residual at error sample χ is ``z − H χ`` (base blocks only)."""
+    def measure(dx):
+        chi = np.concatenate([dx[name] for name in BASE], axis=-1)  # (N, S, 15)
+        return z[:, None, :] - np.einsum("nmk,nsk->nsm", H_dense[:, :, :15], chi)
+    return measure
+
+
+def _problem(seed=6, n_runs=3, m=4):
+    from navbench.protocols import AidingResult
+
+    rng = np.random.default_rng(seed)
+    n = LAYOUT.size
+    L = 0.3 * rng.normal(size=(n_runs, n, n)) + np.eye(n)
+    P0 = L @ np.swapaxes(L, 1, 2)
+    x0 = 0.1 * rng.normal(size=(n_runs, n))
+    H = {"pos": rng.normal(size=(n_runs, m, 3)), "att": rng.normal(size=(n_runs, m, 3))}
+    H_dense = np.zeros((n_runs, m, n))
+    H_dense[:, :, 0:3], H_dense[:, :, 6:9] = H["pos"], H["att"]
+    z = rng.normal(size=(n_runs, m))
+    A = rng.normal(size=(n_runs, m, m))
+    R = A @ np.swapaxes(A, 1, 2) + np.eye(m)
+    valid = np.array([True, False, True])
+    result = AidingResult(z=z, H=H, R=R, valid=valid, measure=_linear_measure(z, H_dense))
+    return P0, x0, result, H_dense
+
+
+def test_the_sigma_update_of_a_linear_model_is_the_kalman_update():
+    """``update = "sigma"`` on a residual whose measurement model is linear gives the EKF's update (x, P, NIS,
+    applied; the invalid run untouched), to 1e-10."""
+    P0, x0, result, _ = _problem()
+    sigma = UnscentedErrorStateFilter(LAYOUT, P0, update="sigma", backend="numpy")
+    ekf = UnscentedErrorStateFilter(LAYOUT, P0, backend="numpy")
+    for f in (sigma, ekf):
+        f.x[...] = x0
+    got, want = sigma.update(result), ekf.update(result)
+    np.testing.assert_array_equal(got.applied, want.applied)
+    np.testing.assert_allclose(got.nis, want.nis, rtol=1e-10)
+    np.testing.assert_allclose(sigma.x, ekf.x, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(sigma.P, ekf.P, rtol=1e-9, atol=1e-11)
+    np.testing.assert_array_equal(sigma.x[1], x0[1])
+
+
+def test_the_sigma_update_is_filterpys_on_a_nonlinear_range():
+    """A range to a point from the position ``p̂ − δp`` (its residual ``y − |s − (p̂ − δp)|`` per error sample): run
+    by run the same as filterpy's UKF ``update`` with the same points (its ``hx``: the predicted range), to 1e-9."""
+    from navbench.protocols import AidingResult
+
+    rng = np.random.default_rng(8)
+    n_runs, n = 2, LAYOUT.size
+    L = 0.2 * rng.normal(size=(n_runs, n, n)) + np.eye(n)
+    P0 = 4.0 * L @ np.swapaxes(L, 1, 2)  # metres: the range's curvature matters at these errors
+    x0 = rng.normal(size=(n_runs, n))
+    p_hat, s = rng.normal(size=(n_runs, 3)) * 3.0, np.array([10.0, 5.0, -2.0])
+    y = np.linalg.norm(s - p_hat, axis=1)[:, None] + 0.3 * rng.normal(size=(n_runs, 1))
+    R = np.full((n_runs, 1, 1), 0.09)
+
+    def h(pos_err, r):  # the predicted range of the state whose position error is pos_err
+        return np.linalg.norm(s - (p_hat[r] - pos_err), axis=-1)
+
+    def measure(dx):
+        return np.stack([y[r, 0] - h(dx["pos"][r], r) for r in range(n_runs)])[..., None]
+
+    u = (s - p_hat) / np.linalg.norm(s - p_hat, axis=1)[:, None]
+    result = AidingResult(z=y - np.linalg.norm(s - p_hat, axis=1)[:, None], H={"pos": u[:, None, :]}, R=R,
+                          valid=np.ones(n_runs, bool), measure=measure)
+    ukf = UnscentedErrorStateFilter(LAYOUT, P0, update="sigma", backend="numpy")
+    ukf.x[...] = x0
+    ukf.update(result)
+    for r in range(n_runs):
+        points = MerweScaledSigmaPoints(n, alpha=1.0, beta=2.0, kappa=0.0)
+        ref = UnscentedKalmanFilter(dim_x=n, dim_z=1, dt=0.02, hx=lambda chi, r=r: np.atleast_1d(h(chi[0:3], r)),
+                                    fx=lambda v, _dt: v, points=points)
+        ref.x, ref.P = x0[r].copy(), P0[r].copy()
+        ref.sigmas_f = points.sigma_points(ref.x, ref.P)
+        ref.update(y[r], R=R[r])
+        np.testing.assert_allclose(ukf.x[r], ref.x, rtol=1e-9, atol=1e-11)
+        np.testing.assert_allclose(ukf.P[r], 0.5 * (ref.P + ref.P.T), rtol=1e-9, atol=1e-11)
+    # and the linear update differs there: the curvature is seen
+    lin = UnscentedErrorStateFilter(LAYOUT, P0, backend="numpy")
+    lin.x[...] = x0
+    lin.update(result)
+    assert np.abs(lin.x - ukf.x).max() > 1e-3
+
+
+def test_the_sources_measure_their_residual_at_error_samples(short):
+    """The base class's ``measure``: at zero error the residual itself, and to first order ``z − H χ`` (the USBL's
+    and the magnetometer's H, each against its own measurement model; second-order differences only)."""
+    from navbench.protocols import StepContext
+    from navbench.rng import RunStreams
+    from navbench.simulation.navigation import NavigationSystem
+    from navbench.simulation.pipeline import get_truth
+
+    scenario, registry = short
+    system = NavigationSystem(scenario, resolve_strategy("unaided", registry), get_truth(scenario, registry),
+                              RunStreams(2, (0, 1, 2), scenario.name), registry)
+    k = system.propagator.steps_per_update
+    nav, imu = system.propagator.propagate(system.nav, system.imu.values["dtheta_b"][:, :k],
+                                           system.imu.values["dvel_b"][:, :k])
+    ctx = StepContext(50, 1.0, nav, imu, system.sensors, system.layout, system.propagator)
+    rng = np.random.default_rng(1)
+    for src in system.sources:
+        result = src.residual(ctx)
+        zero = result.measure({name: np.zeros((3, 2, 3)) for name in BASE})
+        np.testing.assert_array_equal(zero, np.stack([result.z, result.z], axis=1))
+        for h in (1e-3, 1e-4):
+            chi = {name: h * rng.normal(size=(3, 1, 3)) * sd for name, sd in
+                   zip(BASE, (1.0, 1.0, 1e-2, 1e-1, 1e-3))}
+            got = result.measure(chi)[:, 0]
+            linear = result.z - sum(np.einsum("nmk,nk->nm", result.H[b], chi[b][:, 0]) for b in result.H)
+            step = np.abs(got - result.z).max()
+            # first order: the linear model's error shrinks faster than the step (the magnetometer's H is taken at
+            # m_e, its model at R̂ m_b: a first-order difference of relative size |z|/|m| ≈ 2 %)
+            assert np.abs(got - linear).max() < 0.05 * step, (src.name, h)
+    assert StepContext(0, 0.0, nav, imu, system.sensors, system.layout).propagator is None
+
+
+def test_the_sigma_update_steps_the_paper_baseline(short):
+    """``estimator = { id = "ukf", update = "sigma" }``: the USBL and magnetometer residuals through their own
+    models at the sigma points; no run lost, close to the EKF, not equal."""
+    scenario, registry = short
+    base = resolve_strategy("unaided", registry)
+    sigma = strategy_from_mapping("u-sigma", {**base.to_dict(), "estimator": {"id": "ukf", "update": "sigma"}},
+                                  registry)
+    a = run_strategy(scenario, base, registry, (0, 1, 2), master_seed=7)
+    b = run_strategy(scenario, sigma, registry, (0, 1, 2), master_seed=7)
+    assert not b.diverged.any()
+    rms_a, rms_b = (np.sqrt(np.mean(r.arrays["pos_err"][:, 1:].astype(float) ** 2)) for r in (a, b))
+    assert abs(rms_b / rms_a - 1.0) < 0.05 and not np.array_equal(a.arrays["pos_err"], b.arrays["pos_err"])

@@ -346,7 +346,7 @@ class NavigationSystem:
             i0, i1 = (k - 1) * K, k * K
             nav_before = self.nav  # propagate returns a new state; this one stays the step's a-posteriori start
             self.nav, imu_step = self.propagator.propagate(self.nav, dtheta_all[:, i0:i1], dvel_all[:, i0:i1])
-            ctx = StepContext(k, k * self.dt, self.nav, imu_step, self.sensors, layout)
+            ctx = StepContext(k, k * self.dt, self.nav, imu_step, self.sensors, layout, self.propagator)
             if at_truth:  # diagnostic ideal EKF: the INS Jacobians at the true state
                 models = [self.propagator.error_model(self._linearization_point(i1), self._true_imu_step(i1, imu_step))]
             else:

@@ -45,8 +45,11 @@ class UnscentedErrorStateFilter(ErrorStateEKF):
     """Error-state unscented filter of ``N`` runs: the sigma-point prediction above, the paper EKF's update.
 
     alpha, beta, kappa: the scaled sigma points' parameters (default 1, 2, 0: the points at ±√n σ, a zero-weight
-    centre for the mean and weight 2 for the covariance, the Gaussian-optimal β). Other parameters as
-    :class:`ErrorStateEKF` (``backend`` is the update's; the prediction is numpy).
+    centre for the mean and weight 2 for the covariance, the Gaussian-optimal β). update: ``"linear"`` (the paper
+    EKF's update with the sources' H, the default) or ``"sigma"``: where a residual carries its measurement model
+    (:attr:`navbench.protocols.AidingResult.measure`) and no cross-covariance, the unscented update on sigma points
+    of the error (:meth:`_sigma_update`), the linear one elsewhere. Other parameters as :class:`ErrorStateEKF`
+    (``backend`` is the linear update's; the prediction and the sigma update are numpy).
     """
 
     #: Cost per run-step against the paper's EKF, for the matrix planner (``benchmarks/estimators.md``: 4.9x with
@@ -54,8 +57,11 @@ class UnscentedErrorStateFilter(ErrorStateEKF):
     relative_step_cost = 6.0
 
     def __init__(self, layout, P0, n_runs: int | None = None, *, alpha: float = 1.0, beta: float = 2.0,
-                 kappa: float = 0.0, pd_check_every: int = 50, chunk_runs: int = 128, backend: str | None = None):
+                 kappa: float = 0.0, update: str = "linear", pd_check_every: int = 50, chunk_runs: int = 128,
+                 backend: str | None = None):
         n = layout.size
+        if update not in ("linear", "sigma"):
+            raise ConfigError(f"estimator ukf: update = {update!r}: expected 'linear' or 'sigma'")
         if not (isinstance(alpha, (int, float)) and 0.0 < alpha <= 1.0):
             raise ConfigError(f"estimator ukf: alpha = {alpha!r}: expected 0 < alpha <= 1")
         if not (isinstance(kappa, (int, float)) and n + kappa > 0):
@@ -64,12 +70,66 @@ class UnscentedErrorStateFilter(ErrorStateEKF):
             raise ConfigError(f"estimator ukf: beta = {beta!r}: expected beta >= 0")
         super().__init__(layout, P0, n_runs, pd_check_every=pd_check_every, chunk_runs=chunk_runs, backend=backend)
         self.alpha, self.beta, self.kappa = float(alpha), float(beta), float(kappa)
+        self.update_mode = update
         self._scale, self.wm, self.wc = merwe_weights(n, self.alpha, self.beta, self.kappa)
         names = layout.names
         base = tuple(name for name, _ in BASE_ERROR_BLOCKS)
         if names[:len(base)] != base:
             raise ConfigError(f"estimator ukf: the error state must start with the base blocks {base}; got {names}")
         self._base = sum(size for _, size in BASE_ERROR_BLOCKS)
+
+    def update(self, result):
+        if self.update_mode == "sigma" and getattr(result, "measure", None) is not None and not result.cross_cov:
+            return self._sigma_update(result)
+        return super().update(result)
+
+    def _sigma_update(self, result):
+        """The unscented update of one residual: sigma points ``χ_i`` of the error about ``x``, the residual each
+        would give, ``z_i = measure(χ_i)`` (the measurement model at the state ``x̂ ⊖ χ_i``), and, with ``z̄ = Σ Wm z_i``
+        (the innovation: the measured minus the predicted measurement), ``P_zz = Σ Wc (z_i − z̄)(z_i − z̄)ᵀ + R``,
+        ``P_xz = −Σ Wc (χ_i − x)(z_i − z̄)ᵀ`` (the predicted measurement is ``y − z_i``), ``K = P_xz P_zz⁻¹``,
+        ``x ← x + K z̄``, ``P ← P − K P_zz Kᵀ``. On a linear model ``z_i = z − H χ_i``: the Kalman update. The
+        chi-square gate and the divergence screens as the EKF's; a run whose samples give a non-finite residual is
+        left as it was (not applied)."""
+        from navbench.estimation.ekf import UpdateStats
+
+        n_runs, m = np.shape(result.z)
+        P, x = self._read_P(), self.x
+        live = ~self.diverged & np.asarray(result.valid, bool)
+        offsets, pd = _sigma_offsets(self._scale, P, live)
+        points = x[:, None, :] + offsets
+        blocks = {name: points[:, :, self.layout.slice(name)] for name, _ in BASE_ERROR_BLOCKS}
+        R = np.broadcast_to(result.R, (n_runs, m, m))
+        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+            Z = np.asarray(result.measure(blocks), float)  # (N, S, m)
+            z_bar = self.wm @ Z
+            dz = Z - z_bar[:, None, :]
+            Pzz = np.swapaxes(dz * self.wc[:, None], 1, 2) @ dz + R
+            Pzz = 0.5 * (Pzz + np.swapaxes(Pzz, 1, 2))
+            Pxz = -(np.swapaxes(offsets * self.wc[:, None], 1, 2) @ dz)  # χ_i − x = the offsets
+            ok = live & pd & np.isfinite(Z).reshape(n_runs, -1).all(axis=1)
+            Pzz_safe = np.where(ok[:, None, None], Pzz, np.eye(m))
+            try:
+                L = np.linalg.cholesky(Pzz_safe)
+                spd = np.ones(n_runs, bool)
+            except np.linalg.LinAlgError:
+                L, spd = _cholesky_runs(Pzz_safe)
+            ok &= spd
+            w = np.linalg.solve(L, np.where(ok[:, None], z_bar, 0.0)[..., None])[..., 0]
+            nis = np.where(ok, np.einsum("ni,ni->n", w, w), np.nan)
+            gated = ok & np.isfinite(result.gate) & (nis > result.gate)
+            ok &= ~gated
+            K = np.swapaxes(np.linalg.solve(Pzz_safe, np.swapaxes(Pxz, 1, 2)), 1, 2)  # Pxz Pzz⁻¹
+            x_new = x + np.einsum("nij,nj->ni", K, z_bar)
+            P_new = P - K @ Pzz_safe @ np.swapaxes(K, 1, 2)
+            P_new = 0.5 * (P_new + np.swapaxes(P_new, 1, 2))
+            ok &= np.isfinite(x_new).all(axis=1) & np.isfinite(P_new).reshape(n_runs, -1).all(axis=1)
+            ok &= (np.diagonal(P_new, axis1=1, axis2=2) > 0).all(axis=1)
+        failed = live & pd & spd & ~gated & ~ok & np.isfinite(Z).reshape(n_runs, -1).all(axis=1)
+        self.diverged |= failed
+        self.P = np.where(ok[:, None, None], P_new, P)
+        self.x[...] = np.where(ok[:, None], x_new, x)
+        return UpdateStats(innovation=z_bar, S=Pzz, nis=np.where(ok, nis, np.nan), applied=ok, gated=gated)
 
     def predict_nonlinear(self, model, dt: float, step: PropagationStep) -> None:
         """The sigma-point prediction over ``dt`` s from the INS step ``step`` (see the module docstring)."""
@@ -113,6 +173,19 @@ class UnscentedErrorStateFilter(ErrorStateEKF):
         self._n_predicts += 1
         if self.pd_check_every and self._n_predicts % self.pd_check_every == 0:
             self._check_pd()
+
+
+def _sigma_offsets(scale: float, P: np.ndarray, live: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The points' offsets ``(N, 2n + 1, n)`` (0, the columns of √(scale·P), their negatives) and which runs' P was
+    positive definite (the others get the identity's, and are not to be used)."""
+    n = P.shape[1]
+    scaled = scale * np.where(live[:, None, None], P, np.eye(n))
+    try:
+        root, pd = np.linalg.cholesky(scaled), np.ones(len(P), bool)
+    except np.linalg.LinAlgError:
+        root, pd = _cholesky_runs(scaled)
+    cols = np.swapaxes(root, 1, 2)
+    return np.concatenate([np.zeros((len(P), 1, n)), cols, -cols], axis=1), pd
 
 
 def _cholesky_runs(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
