@@ -148,8 +148,16 @@ class SampledAidingSource(ABC):
         cross_cov = {block: np.where(mask, c, 0.0) for block, c in cross_cov.items()}
         return AidingResult(z=z, H=H, R=R, valid=valid, cross_cov=cross_cov, gate=self.gate, measure=measure)
 
+    def residual_at(self, ctx: StepContext, values: Mapping[str, np.ndarray], nav) -> np.ndarray:
+        """The residual ``z (N', m)`` this step's sample ``values`` (tiled to N' runs) would give if the truth were
+        ``nav`` (N' states): what :attr:`~navbench.protocols.AidingResult.measure` evaluates at error samples. By
+        default :meth:`measurement` at ``nav``, right where the residual is ``measured − h(nav)``. A source whose
+        residual transforms the measurement by the estimate (the magnetometer rotates m_b by R̂) overrides it, so
+        that the measurement's own noise does not enter the model's dependence on the state."""
+        return self.measurement(replace(ctx, nav=nav), values)[0]
+
     def _measure_function(self, ctx: StepContext, sample: Mapping[str, np.ndarray]):
-        """:attr:`AidingResult.measure` of this step: :meth:`measurement` at the states ``ctx.nav ⊖ dx`` (the
+        """:attr:`AidingResult.measure` of this step: :meth:`residual_at` at the states ``ctx.nav ⊖ dx`` (the
         propagator's ``correct``), S samples per run at once (a batch of N·S runs, run-major); None without a
         propagator in the context. Invalid runs give whatever the measurement gives: the filter skips them."""
         propagator = getattr(ctx, "propagator", None)
@@ -162,7 +170,8 @@ class SampledAidingSource(ABC):
             propagator.correct(nav, {block: np.asarray(d, float).reshape(n_runs * n_samples, -1)
                                      for block, d in dx.items()})
             values = {key: np.repeat(v, n_samples, axis=0) for key, v in sample.items()}
-            z = self.measurement(replace(ctx, nav=nav), values)[0]
+            z = self.residual_at(replace(ctx, nav=ctx.nav.take(np.repeat(np.arange(n_runs), n_samples))), values,
+                                 nav)
             return np.asarray(z, float).reshape(n_runs, n_samples, -1)
 
         return measure

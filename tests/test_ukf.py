@@ -248,8 +248,8 @@ def test_the_sigma_update_is_filterpys_on_a_nonlinear_range():
 
 
 def test_the_sources_measure_their_residual_at_error_samples(short):
-    """The base class's ``measure``: at zero error the residual itself, and to first order ``z − H χ`` (the USBL's
-    and the magnetometer's H, each against its own measurement model; second-order differences only)."""
+    """The base class's ``measure``: at zero error the residual itself (to rounding: the magnetometer's explicit form
+    R̂(m_b − R̂ᵀm_e)), and to first order ``z − H χ`` with each source's own H (second-order differences only)."""
     from navbench.protocols import StepContext
     from navbench.rng import RunStreams
     from navbench.simulation.navigation import NavigationSystem
@@ -266,16 +266,15 @@ def test_the_sources_measure_their_residual_at_error_samples(short):
     for src in system.sources:
         result = src.residual(ctx)
         zero = result.measure({name: np.zeros((3, 2, 3)) for name in BASE})
-        np.testing.assert_array_equal(zero, np.stack([result.z, result.z], axis=1))
+        np.testing.assert_allclose(zero, np.stack([result.z, result.z], axis=1), rtol=1e-12, atol=1e-9)
         for h in (1e-3, 1e-4):
             chi = {name: h * rng.normal(size=(3, 1, 3)) * sd for name, sd in
                    zip(BASE, (1.0, 1.0, 1e-2, 1e-1, 1e-3))}
             got = result.measure(chi)[:, 0]
             linear = result.z - sum(np.einsum("nmk,nk->nm", result.H[b], chi[b][:, 0]) for b in result.H)
             step = np.abs(got - result.z).max()
-            # first order: the linear model's error shrinks faster than the step (the magnetometer's H is taken at
-            # m_e, its model at R̂ m_b: a first-order difference of relative size |z|/|m| ≈ 2 %)
-            assert np.abs(got - linear).max() < 0.05 * step, (src.name, h)
+            # first order: what the linear model misses is second order, ≪ the step itself
+            assert np.abs(got - linear).max() < 1e-2 * step, (src.name, h)
     assert StepContext(0, 0.0, nav, imu, system.sensors, system.layout).propagator is None
 
 

@@ -42,3 +42,13 @@ class MagnetometerAiding(SampledAidingSource):
         mag_b_nt = values["mag_b"] * TESLA_TO_NT
         z = np.einsum("nij,nj->ni", ctx.nav.mat_eb, mag_b_nt) - self.field_e_nt
         return z, {"att": self.H_att}, self.R
+
+    def residual_at(self, ctx: StepContext, values: Mapping[str, np.ndarray], nav) -> np.ndarray:
+        """The residual for a truth ``nav``, in the explicit form of the model: ``z = R̂ (m_b − Rᵀ m_e)`` with R̂
+        the a-priori estimate's attitude (``ctx.nav``, the residual's frame, the same for every sample) and R the
+        sample's: ``R̂ m_b − m_e`` at R = R̂, and to first order ``z − H δλ`` with this source's ``H = −[m_e×]``.
+        (Rotating the reading by each sample's R instead would put the reading's noise into the model's dependence on
+        the attitude: an unscented update with it was overconfident, ``reports/estimators/``.)"""
+        mag_b_nt = values["mag_b"] * TESLA_TO_NT
+        predicted_b = np.einsum("nji,j->ni", nav.mat_eb, self.field_e_nt)  # Rᵀ m_e
+        return np.einsum("nij,nj->ni", ctx.nav.mat_eb, mag_b_nt - predicted_b)
