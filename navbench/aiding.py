@@ -166,12 +166,13 @@ class SampledAidingSource(ABC):
 
         def measure(dx: Mapping[str, np.ndarray]) -> np.ndarray:
             n_runs, n_samples = next(iter(dx.values())).shape[:2]
-            nav = ctx.nav.take(np.repeat(np.arange(n_runs), n_samples))
-            propagator.correct(nav, {block: np.asarray(d, float).reshape(n_runs * n_samples, -1)
-                                     for block, d in dx.items()})
+            index = np.repeat(np.arange(n_runs), n_samples)  # sample s of run r at r·S + s
+            prior = ctx.nav.take(index)  # the a-priori estimate, tiled (take copies: prior stays as it is)
+            truth = ctx.nav.take(index)
+            propagator.correct(truth, {block: np.asarray(d, float).reshape(n_runs * n_samples, -1)
+                                       for block, d in dx.items()})
             values = {key: np.repeat(v, n_samples, axis=0) for key, v in sample.items()}
-            z = self.residual_at(replace(ctx, nav=ctx.nav.take(np.repeat(np.arange(n_runs), n_samples))), values,
-                                 nav)
+            z = self.residual_at(replace(ctx, nav=prior), values, truth)
             return np.asarray(z, float).reshape(n_runs, n_samples, -1)
 
         return measure

@@ -19,7 +19,7 @@ unchanged); one that names it, even the default, is recorded with it.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 from navbench.config import check_factory_table
@@ -68,9 +68,6 @@ class Strategy:
             return ComponentSpec(registry.default("estimator"))
         except ComponentError as exc:
             raise ConfigError(f"strategies.{self.id}.estimator: not set, and {exc}") from None
-
-    def with_estimator(self, estimator: ComponentSpec | None) -> Strategy:
-        return replace(self, estimator=estimator)
 
     @property
     def aiding_ids(self) -> tuple[str, ...]:

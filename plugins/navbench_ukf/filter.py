@@ -89,8 +89,9 @@ class UnscentedErrorStateFilter(ErrorStateEKF):
         (the innovation: the measured minus the predicted measurement), ``P_zz = Σ Wc (z_i − z̄)(z_i − z̄)ᵀ + R``,
         ``P_xz = −Σ Wc (χ_i − x)(z_i − z̄)ᵀ`` (the predicted measurement is ``y − z_i``), ``K = P_xz P_zz⁻¹``,
         ``x ← x + K z̄``, ``P ← P − K P_zz Kᵀ``. On a linear model ``z_i = z − H χ_i``: the Kalman update. The
-        chi-square gate and the divergence screens as the EKF's; a run whose samples give a non-finite residual is
-        left as it was (not applied)."""
+        result's chi-square gate applies to this NIS; a run whose samples give a non-finite residual is left as it
+        was (not applied), one whose P_zz is not positive definite or whose result is non-finite or has a
+        non-positive variance is flagged diverged and left as it was."""
         from navbench.estimation.ekf import UpdateStats
 
         n_runs, m = np.shape(result.z)
@@ -144,14 +145,8 @@ class UnscentedErrorStateFilter(ErrorStateEKF):
         P, x = self._read_P(), self.x
         live = ~self.diverged
         with np.errstate(invalid="ignore", over="ignore"):
-            scaled = self._scale * np.where(live[:, None, None], P, np.eye(n))
-            try:
-                root = np.linalg.cholesky(scaled)  # (N, n, n) lower: its columns are the points' offsets
-                pd = np.ones(n_runs, bool)
-            except np.linalg.LinAlgError:
-                root, pd = _cholesky_runs(scaled)
-            offsets = np.swapaxes(root, 1, 2)  # (N, n, n): row j = column j of the root
-            points = np.concatenate([x[:, None, :], x[:, None, :] + offsets, x[:, None, :] - offsets], axis=1)
+            offsets, pd = _sigma_offsets(self._scale, P, live)
+            points = x[:, None, :] + offsets
             blocks = {name: points[:, :, self.layout.slice(name)] for name, _ in BASE_ERROR_BLOCKS}
             moved = propagate_errors(step.nav, step.dtheta_b, step.dvel_b, blocks)
             Y = np.empty_like(points)
