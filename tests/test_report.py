@@ -327,7 +327,7 @@ def render(page: Path, tmp_path: Path) -> tuple[dict, list[str]]:
 
 def test_index_html_renders_in_chromium_with_every_figure(report_dir, tmp_path):
     probe, console = render(report_dir / "index.html", tmp_path)
-    assert probe["total"] == 10
+    assert probe["total"] == 11  # Figs. 3-9, NEES, NIS, the forest plot and the observability heat map
     assert probe["loaded"] == probe["total"], probe
     assert probe["errors"] == [] and console == []
 
@@ -338,7 +338,7 @@ def test_the_chromium_probe_sees_a_broken_figure(report_dir, tmp_path):
     page.write_text(re.sub(r'src="data:image/png;base64,[^"]{64}', 'src="data:image/png;base64,AAAA',
                            (report_dir / "index.html").read_text(), count=1))
     probe, _console = render(page, tmp_path)
-    assert probe["total"] == 10 and probe["loaded"] == 9
+    assert probe["total"] == 11 and probe["loaded"] == 10
     assert probe["errors"] == ["IMG"]
 
 
