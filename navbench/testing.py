@@ -1043,11 +1043,10 @@ def check_estimator(factory: Callable[..., Any], params: Mapping[str, Any] | Non
         if got.shape != want.shape:
             problems.append(f"{what}: shape {got.shape}, expected {want.shape}")
             return
-        scale = np.nanmax(np.abs(want)) if np.isfinite(want).any() else 1.0
-        if not np.array_equal(np.isnan(got), np.isnan(want)) or np.nanmax(np.abs(got - want), initial=0.0) > rtol * (
-                scale or 1.0):
-            problems.append(f"{what}: largest difference {np.nanmax(np.abs(got - want), initial=0.0):.3g} against "
-                            f"a scale of {scale:.3g} (rtol {rtol:g})")
+        scale = (np.nanmax(np.abs(want)) if np.isfinite(want).any() else 0.0) or 1.0
+        diff = np.nanmax(np.abs(got - want), initial=0.0)
+        if not np.array_equal(np.isnan(got), np.isnan(want)) or diff > rtol * scale:
+            problems.append(f"{what}: largest difference {diff:.3g} against a scale of {scale:.3g} (rtol {rtol:g})")
 
     dx_probe = np.random.default_rng(seed + 1).normal(size=(n_runs, layout.size))
     for filt in (est, ref):

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from short_scenarios import paper_scenario
+from short_scenarios import TINY_SCENARIO, paper_scenario
 
 from navbench.errors import ConfigError
 from navbench.estimation.ekf import ErrorStateEKF
@@ -120,17 +120,7 @@ def test_a_strategy_without_an_estimator_keeps_its_cell_hash():
         np.testing.assert_array_equal(a.arrays[name], b.arrays[name], err_msg=name)
 
 
-MATRIX = """
-[scenario]
-name = "est"
-duration_s = 2.0
-[truth]
-plant = "infante"
-[sensors.imu]
-[sensors.magnetometer]
-[sensors.usbl]
-transponder_e_m = [0.0, 200.0, 0.0]
-[sensors.actuators]
+MATRIX = TINY_SCENARIO + """
 [matrix]
 strategies = ["unaided", "mine"]
 runs = 2

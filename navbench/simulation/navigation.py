@@ -221,7 +221,6 @@ class NavigationSystem:
         output_rate_hz: float = 10.0,
     ):
         self.scenario, self.strategy, self.truth, self.streams = scenario, strategy, truth, streams
-        self.registry = registry
         sc = scenario.data["scenario"]
         self.steps_per_update = int(round(sc["imu_rate_hz"] / sc["filter_rate_hz"]))
         self.dt = 1.0 / sc["filter_rate_hz"]
@@ -252,6 +251,7 @@ class NavigationSystem:
                 P0[:, cs, rs] = np.swapaxes(cov, -1, -2)
         #: The strategy's filter (kind ``estimator``; the paper's EKF unless the strategy names another).
         self.estimator = build_estimator(strategy, registry, self.layout, P0)
+        self.estimator_id = strategy.estimator_spec(registry).id
 
     @property
     def ekf(self):
@@ -390,7 +390,7 @@ class NavigationSystem:
             nees_dof=layout.size,
             gated=gated,
             attrs={"strategy": self.strategy.id, "layout": list(layout.blocks),
-                   "estimator": self.strategy.estimator_spec(self.registry).id,
+                   "estimator": self.estimator_id,
                    # The sensors' declared outages travel with the results (JSON: {sensor id: [[t0, t1], ...]}).
                    "outages_s": json.dumps({sid: [list(w) for w in data.outages_s]
                                             for sid, data in self.sensors.items() if data.outages_s})},

@@ -560,15 +560,12 @@ class StrapdownINS:
         """
         n_runs = nav.n_runs
         n_samples = next(iter(dx.values())).shape[1]
-        # The hypotheses as one batch of N·S runs (run-major: sample s of run r at r·S + s).
-        hyp = NavState(*(np.repeat(getattr(nav, f), n_samples, axis=0)
-                         for f in ("pos_e", "vel_e", "mat_eb", "bias_acc_b", "bias_gyro_b")))
+        index = np.repeat(np.arange(n_runs), n_samples)  # the hypotheses as one batch, sample s of run r at r·S + s
+        hyp = nav.take(index)  # a copy: corrected in place below
         self.correct(hyp, {block: np.asarray(dx[block], float).reshape(n_runs * n_samples, 3)
                            for block in ("pos", "vel", "att", "bias_acc", "bias_gyro")})
         hyp_next, _ = self.propagate(hyp, np.repeat(dtheta_b, n_samples, axis=0), np.repeat(dvel_b, n_samples, axis=0))
-        est_next, _ = self.propagate(nav, dtheta_b, dvel_b)
-        est = NavState(*(np.repeat(getattr(est_next, f), n_samples, axis=0)
-                         for f in ("pos_e", "vel_e", "mat_eb", "bias_acc_b", "bias_gyro_b")))
+        est = self.propagate(nav, dtheta_b, dvel_b)[0].take(index)
         err = {
             "pos": est.pos_e - hyp_next.pos_e,
             "vel": est.vel_e - hyp_next.vel_e,

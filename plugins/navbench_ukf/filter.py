@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 
 from navbench.errors import ConfigError
-from navbench.estimation.ekf import ErrorStateEKF, discretize_taylor, merge_models, model_to_dense
+from navbench.estimation.ekf import ErrorStateEKF, UpdateStats, discretize_taylor, merge_models, model_to_dense
 from navbench.protocols import BASE_ERROR_BLOCKS, ErrorModel, PropagationStep
 
 
@@ -92,8 +92,6 @@ class UnscentedErrorStateFilter(ErrorStateEKF):
         result's chi-square gate applies to this NIS; a run whose samples give a non-finite residual is left as it
         was (not applied), one whose P_zz is not positive definite or whose result is non-finite or has a
         non-positive variance is flagged diverged and left as it was."""
-        from navbench.estimation.ekf import UpdateStats
-
         n_runs, m = np.shape(result.z)
         P, x = self._read_P(), self.x
         live = ~self.diverged & np.asarray(result.valid, bool)
@@ -108,7 +106,8 @@ class UnscentedErrorStateFilter(ErrorStateEKF):
             Pzz = np.swapaxes(dz * self.wc[:, None], 1, 2) @ dz + R
             Pzz = 0.5 * (Pzz + np.swapaxes(Pzz, 1, 2))
             Pxz = -(np.swapaxes(offsets * self.wc[:, None], 1, 2) @ dz)  # χ_i − x = the offsets
-            ok = live & pd & np.isfinite(Z).reshape(n_runs, -1).all(axis=1)
+            finite = np.isfinite(Z).reshape(n_runs, -1).all(axis=1)
+            ok = live & pd & finite
             Pzz_safe = np.where(ok[:, None, None], Pzz, np.eye(m))
             try:
                 L = np.linalg.cholesky(Pzz_safe)
@@ -126,7 +125,7 @@ class UnscentedErrorStateFilter(ErrorStateEKF):
             P_new = 0.5 * (P_new + np.swapaxes(P_new, 1, 2))
             ok &= np.isfinite(x_new).all(axis=1) & np.isfinite(P_new).reshape(n_runs, -1).all(axis=1)
             ok &= (np.diagonal(P_new, axis1=1, axis2=2) > 0).all(axis=1)
-        failed = live & pd & spd & ~gated & ~ok & np.isfinite(Z).reshape(n_runs, -1).all(axis=1)
+        failed = live & pd & finite & spd & ~gated & ~ok
         self.diverged |= failed
         self.P = np.where(ok[:, None, None], P_new, P)
         self.x[...] = np.where(ok[:, None], x_new, x)
