@@ -375,6 +375,13 @@ class Estimator(Protocol):
     :meth:`predict`, with the :class:`PropagationStep` the INS started from (a sigma-point filter propagates its
     samples of the error through the INS itself, with the propagator's optional ``propagate_errors``); ``models``
     still give the extra states' rows and every process noise.
+
+    Optional: ``reset_at(nav)`` and ``nees_at(nav, dx)``, for an estimator whose error is defined on the state (the
+    invariant EKF's group error, ``navbench_iekf``). The loop calls ``reset_at`` instead of :meth:`reset` with the
+    INS estimate the correction applies to (the step's propagated state, before the correction; not to be
+    modified): its returned correction is in the propagator's coordinates, as :meth:`reset`'s. It calls ``nees_at``
+    instead of :meth:`nees` with the estimate whose true error ``dx`` is (after the correction). Both must agree
+    with :meth:`reset` and :meth:`nees` to first order in the error (the kit checks it).
     """
 
     layout: ErrorLayout

@@ -1011,6 +1011,50 @@ def _estimator_problem(n_runs: int, seed: int):
     return layout, P0, [base, extra], [plain, correlated]
 
 
+def _check_state_capabilities(factory, params: dict, name: str, seed: int) -> None:
+    """An estimator's optional ``reset_at(nav)`` and ``nees_at(nav, dx)`` (:class:`~navbench.protocols.Estimator`)
+    must agree with ``reset()`` and ``nees(dx)`` to first order: scaling the estimate (the error) by ε = 1e-2 and
+    1e-3, the corrections' difference relative to ε (the NEES' relative difference) must shrink at least 3x (a
+    second-order difference shrinks 10x; a first-order one, a different error convention, not at all)."""
+    from navbench.estimation import so3
+    from navbench.protocols import NavState
+
+    layout, P0, models, results = _estimator_problem(5, seed)
+    rng = np.random.default_rng(seed + 2)
+    nav = NavState(rng.normal(size=(5, 3)) * 100.0, rng.normal(size=(5, 3)) * 2.0, so3.exp_so3(rng.normal(size=(5, 3))),
+                   rng.normal(size=(5, 3)) * 0.1, rng.normal(size=(5, 3)) * 0.01)
+
+    def stepped():
+        est = factory(layout=layout, P0=P0.copy(), **params)
+        est.predict(models, 0.02)
+        for result in results:
+            est.update(result)
+        return est
+
+    x0 = np.array(stepped().x, float)
+    x0 = x0 / np.abs(x0).max()
+    dx_probe = np.random.default_rng(seed + 3).normal(size=x0.shape)
+    gaps: dict[str, list[float]] = {"reset_at": [], "nees_at": []}
+    for eps in (1e-2, 1e-3):
+        if hasattr(stepped(), "reset_at"):
+            a, b = stepped(), stepped()
+            a.x[...] = eps * x0
+            b.x[...] = eps * x0
+            want, got = a.reset(), b.reset_at(nav)
+            gaps["reset_at"].append(max(np.abs(np.asarray(got[k]) - want[k]).max() for k in layout.names) / eps)
+            if np.any(np.asarray(b.x) != 0.0):
+                raise AssertionError(f"check_estimator failed for {name}: x is not zero after reset_at(nav)")
+        if hasattr(stepped(), "nees_at"):
+            est = stepped()
+            want, got = est.nees(eps * dx_probe), est.nees_at(nav, eps * dx_probe)
+            gaps["nees_at"].append(float(np.nanmax(np.abs(got - want) / want)))
+    for what, (g1, g2) in ((k, v) for k, v in gaps.items() if v):
+        if not (g2 <= g1 / 3.0 or g2 <= 1e-12):
+            raise AssertionError(f"check_estimator failed for {name}: {what} does not agree with "
+                                 f"{what.removesuffix('_at')} to first order (relative gap {g1:.3g} at an error "
+                                 f"scale 1e-2, {g2:.3g} at 1e-3)")
+
+
 def check_estimator(factory: Callable[..., Any], params: Mapping[str, Any] | None = None, *, n_runs: int = 5,
                     seed: int = 0, rtol: float = 1e-6) -> None:
     """The kit's estimator check: on a linear-Gaussian step every correct filter is the Kalman filter, so the
@@ -1071,6 +1115,8 @@ def check_estimator(factory: Callable[..., Any], params: Mapping[str, Any] | Non
         raise AssertionError(f"check_estimator failed for {name} against the Kalman filter (ErrorStateEKF): "
                              + "; ".join(problems))
 
+    if hasattr(est, "reset_at") or hasattr(est, "nees_at"):
+        _check_state_capabilities(factory, dict(params or {}), name, seed)
     bad = P0.copy()
     bad[1, 0, 0] = np.nan  # run 1 starts with a broken covariance: frozen, flagged, a zero correction
     est = factory(layout=layout, P0=bad, **dict(params or {}))

@@ -36,13 +36,14 @@ def registry():
 
 def test_the_paper_ekf_is_the_default_estimator_and_navbench_plugins_lists_it():
     first_party = load_registry()
-    assert first_party.ids("estimator") == ["ekf", "ukf"] and first_party.default("estimator") == "ekf"
+    assert first_party.ids("estimator") == ["ekf", "iekf", "ukf"] and first_party.default("estimator") == "ekf"
     component = first_party.get("estimator", "ekf")
     assert component.obj is ErrorStateEKF and component.plugin == "navbench_ekf"
     listed = subprocess.run([sys.executable, "-m", "navbench.cli", "plugins", "--json"], capture_output=True,
                             text=True, timeout=120, check=True)
     rows = [row for row in json.loads(listed.stdout) if row["kind"] == "estimator"]
-    assert [(row["id"], row["module"]) for row in rows] == [("ekf", "navbench_ekf"), ("ukf", "navbench_ukf")]
+    assert [(row["id"], row["module"]) for row in rows] == [("ekf", "navbench_ekf"), ("iekf", "navbench_iekf"),
+                                                        ("ukf", "navbench_ukf")]
 
 
 def test_a_plugin_adds_an_estimator_without_touching_the_core(registry):
@@ -50,7 +51,7 @@ def test_a_plugin_adds_an_estimator_without_touching_the_core(registry):
     paper's VD filter like the core's EKF: the same maths (the same third-order discretisation, the correlated
     update of Simon §7.1) in another arithmetic order, so the recorded errors agree to float32 rounding (≤ 1e-6
     relative over 4 s) — and both differ from the unaided filter's by far more."""
-    assert registry.ids("estimator") == ["dense_ekf", "ekf", "ukf"]
+    assert registry.ids("estimator") == ["dense_ekf", "ekf", "iekf", "ukf"]
     check_estimator(navbench_fake_dense_ekf.DenseEKF)
     scenario, _ = paper_scenario(duration_s=4.0, name="estimators-test")
     base = resolve_strategy("vd-l1", registry)
@@ -131,7 +132,7 @@ aiding = [{ id = "usbl_tight" }, { id = "magnetometer" }]
 
 
 @pytest.mark.parametrize(("estimator", "error"), [
-    ('{ id = "iekf" }', r"'mine': unknown estimator 'iekf'; registered estimator ids: dense_ekf, ekf, ukf$"),
+    ('{ id = "pf" }', r"'mine': unknown estimator 'pf'; registered estimator ids: dense_ekf, ekf, iekf, ukf$"),
     ('{ id = "ekf", layout = 3 }', r"'mine': strategies\.mine\.estimator\.layout = 3: set by navbench itself "
                                    r"\(layout, P0, n_runs are not strategy parameters\)"),
     ('{ id = "ekf", lanes = 3 }', r"'mine': unknown key strategies\.mine\.estimator\.lanes = 3; allowed keys in "

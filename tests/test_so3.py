@@ -79,3 +79,39 @@ def test_euler_round_trip_and_scipy_convention():
 
 def test_angle_wrap():
     np.testing.assert_allclose(so3.angle_wrap(np.array([3 * np.pi, -3 * np.pi / 2, 0.1])), [np.pi, np.pi / 2, 0.1])
+
+
+@pytest.mark.parametrize("max_angle", [1e-6, 0.03, 0.04, 3.0])
+def test_left_jacobian_against_finite_differences_of_exp(max_angle):
+    # J(ξ) is defined by exp(ξ + δ) exp(ξ)ᵀ = exp(J(ξ) δ) + O(δ²): central differences of log(exp(ξ ± h e_i) exp(ξ)ᵀ)
+    # give its columns with an O(h²) ≈ 1e-12 error (h = 1e-6), far below the 1e-8 tolerance; the angles straddle the
+    # series switch (θ² = 1e-3, θ ≈ 0.032).
+    xi = random_rotvecs(20, max_angle)
+    h = 1e-6
+    num = np.empty((20, 3, 3))
+    for i in range(3):
+        step = np.zeros(3)
+        step[i] = h
+        plus = so3.log_so3(so3.exp_so3(xi + step) @ np.swapaxes(so3.exp_so3(xi), 1, 2))
+        minus = so3.log_so3(so3.exp_so3(xi - step) @ np.swapaxes(so3.exp_so3(xi), 1, 2))
+        num[:, :, i] = (plus - minus) / (2 * h)
+    np.testing.assert_allclose(so3.left_jacobian_so3(xi), num, atol=1e-8)
+    np.testing.assert_allclose(so3.left_jacobian_inv_so3(xi) @ so3.left_jacobian_so3(xi),
+                               np.broadcast_to(np.eye(3), (20, 3, 3)), atol=1e-13)
+
+
+def test_left_jacobian_is_the_translation_part_of_the_se23_exponential():
+    # SE₂(3): exp of the 5x5 algebra element [[ξ_R×, ξ_v, ξ_p], 0, 0] is [[exp(ξ_R), J ξ_v, J ξ_p], [0, 1, 0], ...]:
+    # scipy's expm is the independent reference (Padé, ~1e-15).
+    import scipy.linalg
+
+    xi = random_rotvecs(5, 2.0)
+    u, w = RNG.normal(size=(5, 3)), RNG.normal(size=(5, 3))
+    for r in range(5):
+        alg = np.zeros((5, 5))
+        alg[:3, :3], alg[:3, 3], alg[:3, 4] = so3.skew(xi[r]), u[r], w[r]
+        group = scipy.linalg.expm(alg)
+        J = so3.left_jacobian_so3(xi[r])
+        np.testing.assert_allclose(group[:3, :3], so3.exp_so3(xi[r]), atol=1e-13)
+        np.testing.assert_allclose(group[:3, 3], J @ u[r], atol=1e-13)
+        np.testing.assert_allclose(group[:3, 4], J @ w[r], atol=1e-13)

@@ -92,6 +92,75 @@ def log_so3(mat: np.ndarray) -> np.ndarray:
     return rotvec
 
 
+def left_jacobian_so3(rotvec: np.ndarray) -> np.ndarray:
+    """Left Jacobian of SO(3), ``J(ξ) = I + (1 − cos θ)/θ² [ξ×] + (θ − sin θ)/θ³ [ξ×]²`` (θ = |ξ|):
+    ``exp(ξ + δ) = exp(J(ξ) δ) exp(ξ) + O(δ²)``, and the translation part of SE₂(3)'s exponential. ``(..., 3) ->
+    (..., 3, 3)``."""
+    return _jacobian(rotvec, inverse=False)
+
+
+def left_jacobian_inv_so3(rotvec: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`left_jacobian_so3`, ``I − ½[ξ×] + (1 − (θ/2) cot(θ/2))/θ² [ξ×]²`` (θ < 2π).
+    ``(..., 3) -> (..., 3, 3)``."""
+    return _jacobian(rotvec, inverse=True)
+
+
+# The Jacobians' coefficients cancel (θ − sin θ against θ³) more than Rodrigues'; below θ² = 1e-3 they use 4-term
+# series, whose first omitted terms are below 1e-19 there, and above it the closed forms lose at most ~1e-12 relative.
+_JACOBIAN_SERIES_THETA_SQ = 1e-3
+
+
+def _jacobian_coefficients(theta_sq: np.ndarray, inverse: bool) -> tuple[np.ndarray, np.ndarray]:
+    """The coefficients of ``[ξ×]`` and ``[ξ×]²`` in the left Jacobian (or its inverse) from ``θ²``."""
+    s = theta_sq
+    small = s < _JACOBIAN_SERIES_THETA_SQ
+    t = np.sqrt(np.where(small, 1.0, s))  # a safe θ where the series is used
+    half_sin = np.sin(0.5 * t)
+    if inverse:
+        first = np.full_like(s, -0.5)
+        second = np.where(small, 1.0 / 12.0 + s / 720.0 + s**2 / 30240.0 + s**3 / 1209600.0,
+                          (1.0 - 0.5 * t * np.cos(0.5 * t) / half_sin) / t**2)
+    else:
+        first = np.where(small, 0.5 - s / 24.0 + s**2 / 720.0 - s**3 / 40320.0, 2.0 * half_sin**2 / t**2)
+        second = np.where(small, 1.0 / 6.0 - s / 120.0 + s**2 / 5040.0 - s**3 / 362880.0, (t - np.sin(t)) / t**3)
+    return first, second
+
+
+def _jacobian(rotvec: np.ndarray, inverse: bool) -> np.ndarray:
+    rotvec = np.asarray(rotvec, dtype=float)
+    first, second = _jacobian_coefficients(np.einsum("...i,...i->...", rotvec, rotvec), inverse)
+    k = skew(rotvec)
+    return np.eye(3) + first[..., None, None] * k + second[..., None, None] * (k @ k)
+
+
+def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``u × v`` of ``(..., 3)`` vectors, written out (np.cross costs several times more on small batches)."""
+    out = np.empty(np.broadcast_shapes(u.shape, v.shape))
+    out[..., 0] = u[..., 1] * v[..., 2] - u[..., 2] * v[..., 1]
+    out[..., 1] = u[..., 2] * v[..., 0] - u[..., 0] * v[..., 2]
+    out[..., 2] = u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+    return out
+
+
+def _series_apply(rotvec, vec, first, second) -> np.ndarray:
+    """``u + c₁ ξ × u + c₂ ξ × (ξ × u)``: a function of ``[ξ×]`` applied to vectors without forming matrices."""
+    xu = _cross(rotvec, vec)
+    return vec + first[..., None] * xu + second[..., None] * _cross(rotvec, xu)
+
+
+def rotate(rotvec: np.ndarray, vec: np.ndarray) -> np.ndarray:
+    """``exp_so3(rotvec) @ vec`` for ``(..., 3)`` rotation vectors and vectors, without the matrices."""
+    rotvec, vec = np.asarray(rotvec, dtype=float), np.asarray(vec, dtype=float)
+    return _series_apply(rotvec, vec, *_rodrigues_coefficients(np.einsum("...i,...i->...", rotvec, rotvec)))
+
+
+def left_jacobian_apply(rotvec: np.ndarray, vec: np.ndarray, inverse: bool = False) -> np.ndarray:
+    """``left_jacobian_so3(rotvec) @ vec`` (its inverse's with ``inverse=True``) for ``(..., 3)`` arrays."""
+    rotvec, vec = np.asarray(rotvec, dtype=float), np.asarray(vec, dtype=float)
+    theta_sq = np.einsum("...i,...i->...", rotvec, rotvec)
+    return _series_apply(rotvec, vec, *_jacobian_coefficients(theta_sq, inverse))
+
+
 def orthonormalize(mat: np.ndarray) -> np.ndarray:
     """Nearest rotation matrix (polar decomposition) of a nearly orthonormal ``(..., 3, 3)`` matrix.
 

@@ -314,6 +314,10 @@ class NavigationSystem:
         gated = {src.name: np.zeros(n, dtype=np.int32) for src in self.sources}
         diagnostics: dict[str, np.ndarray] = {}
         diverged_at = np.full(n, np.nan)
+        # Optional estimator capabilities (Estimator's docstring): an error defined on the state (the invariant EKF's)
+        # needs the INS estimate to turn its estimate into a correction and to judge a true error.
+        reset_at = getattr(self.estimator, "reset_at", None)
+        nees_at = getattr(self.estimator, "nees_at", None)
 
         def record(j: int, k: int) -> None:
             i_imu = k * self.steps_per_update
@@ -328,7 +332,8 @@ class NavigationSystem:
             arrays["pos_sd"][:, j] = diag[:, 0:3]
             arrays["vel_sd"][:, j] = diag[:, 3:6]
             arrays["att_sd"][:, j] = diag[:, 6:9]
-            arrays["nees"][:, j] = self.estimator.nees(np.concatenate([err[name] for name in layout.names], axis=1))
+            full = np.concatenate([err[name] for name in layout.names], axis=1)
+            arrays["nees"][:, j] = nees_at(self.nav, full) if nees_at is not None else self.estimator.nees(full)
             for src in self.sources:
                 for name, value in getattr(src, "diagnostics", lambda _t, _i: {})(truth, i_imu).items():
                     if name not in diagnostics:
@@ -369,7 +374,7 @@ class NavigationSystem:
                 if j >= 0:
                     nis[src.name][:, j] = stats.nis
                     nis_dof[src.name][:, j] = np.where(stats.applied, result.z.shape[1], 0)
-            dx = self.estimator.reset()
+            dx = reset_at(self.nav) if reset_at is not None else self.estimator.reset()
             self.propagator.correct(self.nav, dx)
             for src in self.stateful:
                 src.correct({b: dx[b] for b, _ in src.extra_states}, ctx)
