@@ -413,6 +413,24 @@ def test_checksums_catch_a_flipped_bit_and_resume_recomputes_it(tmp_path, regist
     read_runs(out)  # and runs.parquet rewritten with its new checksum
 
 
+def test_a_cell_reused_whole_keeps_its_cost_record(tmp_path, registry):
+    """A resumed matrix with a cell added reuses the complete cells; their compute time, times and peak memory are
+    those measured when they were computed (the report's cost table read zeros for them before), and the added
+    cell's are its own."""
+    out = tmp_path / "store"
+    run_store(plan_of(matrix_text(("unaided",), runs=2, chunk_runs=2), registry), registry, out,
+              SerialExecutor(registry))
+    first = read_manifest(out)["cells"]["unaided"]
+    assert first["compute_s"] > 0 and first["finished_at"]
+    again = run_store(plan_of(matrix_text(("unaided", "vd-l1"), runs=2, chunk_runs=2), registry), registry, out,
+                      SerialExecutor(registry))
+    assert again.units_computed == 1
+    cells = read_manifest(out)["cells"]
+    kept = {key: cells["unaided"].get(key) for key in ("compute_s", "started_at", "finished_at", "peak_rss_mb")}
+    assert kept == {key: first.get(key) for key in kept} and cells["unaided"]["reused"] is True
+    assert cells["vd-l1"]["compute_s"] > 0 and cells["vd-l1"]["reused"] is False
+
+
 def test_damaged_store_files_are_one_line_naming_the_file(tmp_path, registry):
     """Issue #13 item 6: a truncated cell netCDF gave ``ValueError: cannot reshape…`` and a truncated manifest a bare
     ``JSONDecodeError``, neither naming the file."""

@@ -187,6 +187,8 @@ class ResultStore:
             shutil.rmtree(store.cells_dir, ignore_errors=True)
         store.cells_dir.mkdir(exist_ok=True)
         store._plan = plan
+        # What the previous sessions recorded of each cell: a cell reused whole keeps its cost record.
+        store._previous_cells = dict(previous.get("cells", {})) if resume else {}
         import navbench
 
         store.manifest = {
@@ -405,6 +407,11 @@ class ResultStore:
         self._tables[cell.id] = table
         entry = self.manifest["cells"][cell.id]
         entry.update(status="complete", runs_done=self._plan.runs, error=None, reused=reused)
+        before = getattr(self, "_previous_cells", {}).get(cell.id) or {}
+        if reused and before.get("hash") == cell.hash:
+            # Its compute time, times and peak memory were measured when it was computed: carried, not zeroed.
+            entry.update({key: before[key] for key in ("compute_s", "started_at", "finished_at", "peak_rss_mb")
+                          if key in before})
         if not reused:
             entry["finished_at"] = utc_now()
         self.write_manifest()
