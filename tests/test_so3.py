@@ -115,3 +115,14 @@ def test_left_jacobian_is_the_translation_part_of_the_se23_exponential():
         np.testing.assert_allclose(group[:3, :3], so3.exp_so3(xi[r]), atol=1e-13)
         np.testing.assert_allclose(group[:3, 3], J @ u[r], atol=1e-13)
         np.testing.assert_allclose(group[:3, 4], J @ w[r], atol=1e-13)
+
+
+def test_the_matrix_free_forms_are_the_matrices_applied():
+    xi = np.concatenate([random_rotvecs(10, 1e-5), random_rotvecs(10, 3.0)])
+    u = RNG.normal(size=(20, 3))
+    np.testing.assert_allclose(so3.rotate(xi, u), np.einsum("nij,nj->ni", so3.exp_so3(xi), u), atol=1e-14)
+    np.testing.assert_allclose(so3.left_jacobian_apply(xi, u),
+                               np.einsum("nij,nj->ni", so3.left_jacobian_so3(xi), u), atol=1e-14)
+    np.testing.assert_allclose(so3.left_jacobian_apply(xi, u, inverse=True),
+                               np.einsum("nij,nj->ni", so3.left_jacobian_inv_so3(xi), u), atol=1e-13)
+    np.testing.assert_array_equal(so3.cross(xi, u), np.cross(xi, u))

@@ -133,7 +133,7 @@ def _jacobian(rotvec: np.ndarray, inverse: bool) -> np.ndarray:
     return np.eye(3) + first[..., None, None] * k + second[..., None, None] * (k @ k)
 
 
-def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+def cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """``u × v`` of ``(..., 3)`` vectors, written out (np.cross costs several times more on small batches)."""
     out = np.empty(np.broadcast_shapes(u.shape, v.shape))
     out[..., 0] = u[..., 1] * v[..., 2] - u[..., 2] * v[..., 1]
@@ -144,8 +144,8 @@ def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 def _series_apply(rotvec, vec, first, second) -> np.ndarray:
     """``u + c₁ ξ × u + c₂ ξ × (ξ × u)``: a function of ``[ξ×]`` applied to vectors without forming matrices."""
-    xu = _cross(rotvec, vec)
-    return vec + first[..., None] * xu + second[..., None] * _cross(rotvec, xu)
+    xu = cross(rotvec, vec)
+    return vec + first[..., None] * xu + second[..., None] * cross(rotvec, xu)
 
 
 def rotate(rotvec: np.ndarray, vec: np.ndarray) -> np.ndarray:

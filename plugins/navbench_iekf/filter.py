@@ -43,7 +43,7 @@ import numpy as np
 
 from navbench.errors import ConfigError
 from navbench.estimation.ekf import ErrorStateEKF
-from navbench.estimation.so3 import _cross, left_jacobian_apply, rotate, skew
+from navbench.estimation.so3 import cross, left_jacobian_apply, rotate, skew
 from navbench.protocols import BASE_ERROR_BLOCKS, NavState
 
 
@@ -84,8 +84,8 @@ class InvariantEKF(ErrorStateEKF):
                                      self._vel.start, self._att.start)
             return dict(dx, vel=d_vel, pos=d_pos)
         att = dx["att"]
-        xi_vel = dx["vel"] + _cross(nav.vel_e, att)  # ξ̂ = T⁻¹ x: ξ_v = δv + [v̂×] ξ_R
-        xi_pos = dx["pos"] + _cross(nav.pos_e, att)
+        xi_vel = dx["vel"] + cross(nav.vel_e, att)  # ξ̂ = T⁻¹ x: ξ_v = δv + [v̂×] ξ_R
+        xi_pos = dx["pos"] + cross(nav.pos_e, att)
         # exp(−ξ̂) X̂, with exp(−ξ̂) = (exp(−ξ_R), −J(−ξ_R) ξ_v, −J(−ξ_R) ξ_p)
         vel_new = rotate(-att, nav.vel_e) - left_jacobian_apply(-att, xi_vel)
         pos_new = rotate(-att, nav.pos_e) - left_jacobian_apply(-att, xi_pos)
@@ -121,7 +121,7 @@ class InvariantEKF(ErrorStateEKF):
         out = dx.copy()
         for block, est in ((self._vel, nav.vel_e), (self._pos, nav.pos_e)):
             eta = est - rotate(att, est - dx[:, block])  # v̂ − R̂Rᵀ v (likewise p), R̂Rᵀ = exp(δλ)
-            out[:, block] = left_jacobian_apply(att, eta, inverse=True) - _cross(est, att)  # T ξ: ξ_v − [v̂×] ξ_R
+            out[:, block] = left_jacobian_apply(att, eta, inverse=True) - cross(est, att)  # T ξ: ξ_v − [v̂×] ξ_R
         return out
 
     def nees_at(self, nav: NavState, dx: np.ndarray) -> np.ndarray:
