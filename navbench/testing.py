@@ -1031,12 +1031,14 @@ def _check_state_capabilities(factory, params: dict, name: str, seed: int) -> No
             est.update(result)
         return est
 
-    x0 = np.array(stepped().x, float)
+    probe = stepped()
+    has_reset_at, has_nees_at = hasattr(probe, "reset_at"), hasattr(probe, "nees_at")
+    x0 = np.array(probe.x, float)
     x0 = x0 / np.abs(x0).max()
     dx_probe = np.random.default_rng(seed + 3).normal(size=x0.shape)
     gaps: dict[str, list[float]] = {"reset_at": [], "nees_at": []}
     for eps in (1e-2, 1e-3):
-        if hasattr(stepped(), "reset_at"):
+        if has_reset_at:
             a, b = stepped(), stepped()
             a.x[...] = eps * x0
             b.x[...] = eps * x0
@@ -1044,9 +1046,8 @@ def _check_state_capabilities(factory, params: dict, name: str, seed: int) -> No
             gaps["reset_at"].append(max(np.abs(np.asarray(got[k]) - want[k]).max() for k in layout.names) / eps)
             if np.any(np.asarray(b.x) != 0.0):
                 raise AssertionError(f"check_estimator failed for {name}: x is not zero after reset_at(nav)")
-        if hasattr(stepped(), "nees_at"):
-            est = stepped()
-            want, got = est.nees(eps * dx_probe), est.nees_at(nav, eps * dx_probe)
+        if has_nees_at:
+            want, got = probe.nees(eps * dx_probe), probe.nees_at(nav, eps * dx_probe)
             gaps["nees_at"].append(float(np.nanmax(np.abs(got - want) / want)))
     for what, (g1, g2) in ((k, v) for k, v in gaps.items() if v):
         if not (g2 <= g1 / 3.0 or g2 <= 1e-12):

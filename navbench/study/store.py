@@ -125,6 +125,7 @@ class ResultStore:
         self._lock_fd: int | None = None
         self._plan = None
         self._tables: dict[str, Any] = {}  # cell id → its runs table (complete cells)
+        self._previous_cells: dict[str, Any] = {}  # the manifest's cells as a resumed store found them
 
     # -- paths -------------------------------------------------------------------------------------------------------
     def cell_path(self, cell_id: str) -> Path:
@@ -407,7 +408,7 @@ class ResultStore:
         self._tables[cell.id] = table
         entry = self.manifest["cells"][cell.id]
         entry.update(status="complete", runs_done=self._plan.runs, error=None, reused=reused)
-        before = getattr(self, "_previous_cells", {}).get(cell.id) or {}
+        before = self._previous_cells.get(cell.id) or {}
         if reused and before.get("hash") == cell.hash:
             # Its compute time, times and peak memory were measured when it was computed: carried, not zeroed.
             entry.update({key: before[key] for key in ("compute_s", "started_at", "finished_at", "peak_rss_mb")

@@ -1,7 +1,7 @@
 """Compiled reset of the invariant EKF (numba): the group retraction and the covariance's transport, one loop over
 the runs. The numpy path of :class:`navbench_iekf.filter.InvariantEKF` (``backend="numpy"``) is the reference the
-tests hold these to (1e-12); on the paper's batches the numpy reset costs ~0.4–1 ms per step in small-array calls,
-these ~10 µs."""
+tests hold these to (1e-12). The numpy reset costs ~0.4 ms (20 runs) to ~0.9 ms (300 runs) per step in
+small-array calls; with these the whole reset, the EKF's own included, costs ~20 to ~90 µs."""
 
 from __future__ import annotations
 
