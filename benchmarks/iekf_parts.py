@@ -12,26 +12,15 @@ switched off by replacing the filter's methods). Printed: ANEES/dof over 30–50
 
 from __future__ import annotations
 
-import argparse
 import sys
-from pathlib import Path
 
-import numpy as np
-
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tests"))
+from one_change import arguments, baseline, run_and_print
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--runs", type=int, default=300)
-    parser.add_argument("--duration", type=float, default=60.0)
-    args = parser.parse_args(argv)
+    args = arguments(__doc__, argv, runs=300)
+    scenario, registry, base = baseline(args)
 
-    from short_scenarios import paper_scenario
-
-    from navbench.simulation.pipeline import run_strategy
-    from navbench.simulation.strategy import resolve_strategy, strategy_from_mapping
     from navbench_iekf import InvariantEKF
 
     def transport_only(self, nav):
@@ -43,8 +32,6 @@ def main(argv=None) -> int:
     def no_transport(self, runs, d_pos, d_vel):
         return None
 
-    scenario, registry = paper_scenario(duration_s=args.duration, name="morgado2014")
-    base = resolve_strategy("unaided", registry)
     iekf = {"id": "iekf", "backend": "numpy"}
     configs = [
         ("ekf", {"id": "ekf", "backend": "numpy"}, {}),
@@ -53,22 +40,15 @@ def main(argv=None) -> int:
         ("iekf, NEES of the paper error against P", iekf, {"nees_at": None}),
         ("iekf", iekf, {}),
     ]
-    print(f"unaided, {args.runs} runs x {args.duration:g} s of the paper's scenario, seed 2014")
     for label, estimator, patch in configs:
         saved = {name: InvariantEKF.__dict__[name] for name in patch}
         for name, value in patch.items():
             setattr(InvariantEKF, name, value)
         try:
-            strategy = strategy_from_mapping("x", {**base.to_dict(), "estimator": estimator}, registry)
-            result = run_strategy(scenario, strategy, registry, tuple(range(args.runs)), master_seed=2014)
+            run_and_print(label, scenario, registry, base, estimator, args.runs)
         finally:
             for name, value in saved.items():
                 setattr(InvariantEKF, name, value)
-        t, ok = result.time_s, ~result.diverged
-        window = (t >= 30) & (t <= 50)
-        anees = np.nanmean(result.arrays["nees"][ok][:, window].astype(float)) / result.nees_dof
-        att = np.degrees(np.sqrt(np.nanmean(result.arrays["att_err"][ok][:, t >= 30].astype(float) ** 2)))
-        print(f"  {label:<50} ANEES/dof 30–50 s {anees:6.3f}   attitude RMS {att:.4f} deg   diverged {(~ok).sum()}")
     return 0
 
 

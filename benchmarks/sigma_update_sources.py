@@ -12,32 +12,19 @@ RMS after 30 s per configuration.
 
 from __future__ import annotations
 
-import argparse
 import sys
-from pathlib import Path
 
-import numpy as np
-
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tests"))
+from one_change import arguments, baseline, run_and_print
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--runs", type=int, default=60)
-    parser.add_argument("--duration", type=float, default=60.0)
-    args = parser.parse_args(argv)
-
-    from short_scenarios import paper_scenario
+    args = arguments(__doc__, argv, runs=60)
+    scenario, registry, base = baseline(args)
 
     import navbench_magnetometer.aiding as mag
     import navbench_usbl.aiding as usbl
     from navbench.aiding import SampledAidingSource
-    from navbench.simulation.pipeline import run_strategy
-    from navbench.simulation.strategy import resolve_strategy, strategy_from_mapping
 
-    scenario, registry = paper_scenario(duration_s=args.duration, name="morgado2014")
-    base = resolve_strategy("unaided", registry)
     explicit = mag.MagnetometerAiding.residual_at
     no_measure = {"_measure_function": lambda self, ctx, sample: None}
     configs = [
@@ -48,7 +35,6 @@ def main(argv=None) -> int:
         ("ukf, sigma update of both, magnetometer implicit", {"id": "ukf", "update": "sigma"},
          {"residual_at": SampledAidingSource.residual_at}, {}),
     ]
-    print(f"unaided, {args.runs} runs x {args.duration:g} s of the paper's scenario, seed 2014")
     for label, estimator, mag_patch, usbl_patch in configs:
         saved = [(cls, name, cls.__dict__.get(name)) for cls, patch in ((mag.MagnetometerAiding, mag_patch),
                                                                        (usbl.UsblTightAiding, usbl_patch))
@@ -57,19 +43,13 @@ def main(argv=None) -> int:
             for name, value in patch.items():
                 setattr(cls, name, value)
         try:
-            strategy = strategy_from_mapping("x", {**base.to_dict(), "estimator": estimator}, registry)
-            result = run_strategy(scenario, strategy, registry, tuple(range(args.runs)), master_seed=2014)
+            run_and_print(label, scenario, registry, base, estimator, args.runs)
         finally:
             for cls, name, value in saved:
                 if value is None:
                     delattr(cls, name)
                 else:
                     setattr(cls, name, value)
-        t, ok = result.time_s, ~result.diverged
-        window = (t >= 30) & (t <= 50)
-        anees = np.nanmean(result.arrays["nees"][ok][:, window].astype(float)) / result.nees_dof
-        att = np.degrees(np.sqrt(np.nanmean(result.arrays["att_err"][ok][:, t >= 30].astype(float) ** 2)))
-        print(f"  {label:<50} ANEES/dof 30–50 s {anees:6.3f}   attitude RMS {att:.4f} deg   diverged {(~ok).sum()}")
     assert mag.MagnetometerAiding.residual_at is explicit
     return 0
 

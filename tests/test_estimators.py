@@ -155,3 +155,28 @@ def test_a_bad_estimator_is_one_config_error_before_anything_runs(registry, esti
         resolve_matrix(raw, registry, "m.toml")
     assert re.search(error, str(info.value)), str(info.value)
     assert "\n" not in str(info.value)  # one line
+
+
+@pytest.fixture(scope="module")
+def short_paper():
+    return paper_scenario(duration_s=6.0, name="estimators-test")
+
+
+@pytest.mark.parametrize("estimator", ["ukf", "iekf"])
+def test_the_first_party_estimators_step_the_paper_filters(short_paper, estimator):
+    """Named by a strategy, the UKF (its prediction through the strapdown's propagate_errors) and the IEKF (its
+    reset_at and nees_at) run the paper's baseline and VD filter through the loop without losing a run, with a
+    finite NEES, close to the EKF (the same data and updates: they differ at second order, < 5 % in position RMS
+    over 6 s) but not equal to it."""
+    scenario, registry = short_paper
+    for sid in ("unaided", "vd-l1"):
+        base = resolve_strategy(sid, registry)
+        other = strategy_from_mapping(f"{sid}-{estimator}", {**base.to_dict(), "estimator": {"id": estimator}},
+                                      registry)
+        a = run_strategy(scenario, base, registry, (0, 1, 2), master_seed=7)
+        b = run_strategy(scenario, other, registry, (0, 1, 2), master_seed=7)
+        assert not b.diverged.any() and b.attrs["estimator"] == estimator
+        assert np.isfinite(b.arrays["nees"]).all()
+        rms_a, rms_b = (np.sqrt(np.mean(r.arrays["pos_err"][:, 1:].astype(float) ** 2)) for r in (a, b))
+        assert abs(rms_b / rms_a - 1.0) < 0.05, (sid, rms_a, rms_b)
+        assert not np.array_equal(a.arrays["pos_err"], b.arrays["pos_err"])

@@ -2,21 +2,18 @@
 logarithm on SE₂(3) (5x5 matrices) for the retraction and the group error, finite differences of that logarithm for
 the covariance's transport, a single-run right-invariant EKF written natively in ξ (the analytic estimate-free error
 dynamics, Van Loan's discretisation, the group update) for the whole filter, the Kalman filter on a linear step (the
-kit), and its compiled reset against the numpy one."""
+kit), and its compiled reset against the numpy one. In the loop: ``tests/test_estimators.py``."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 import scipy.linalg
-from short_scenarios import paper_scenario
 
 from navbench.errors import ConfigError
 from navbench.estimation import so3
 from navbench.estimation.ekf import discretize_taylor, model_to_dense, van_loan
 from navbench.protocols import BASE_ERROR_BLOCKS, AidingResult, ErrorLayout, NavState
-from navbench.simulation.pipeline import run_strategy
-from navbench.simulation.strategy import resolve_strategy, strategy_from_mapping
 from navbench.testing import check_estimator
 from navbench_iekf import InvariantEKF
 from navbench_strapdown import StrapdownINS
@@ -340,25 +337,3 @@ def test_it_is_the_native_single_run_invariant_ekf(backend):
 def test_a_non_base_layout_is_a_config_error():
     with pytest.raises(ConfigError, match=r"^estimator iekf: the error state must start with the base blocks"):
         InvariantEKF(ErrorLayout((("omega", 3),)), np.eye(3)[None])
-
-
-@pytest.fixture(scope="module")
-def short():
-    return paper_scenario(duration_s=6.0, name="iekf-test")
-
-
-def test_it_steps_the_paper_filters(short):
-    """Named by a strategy, the IEKF runs the paper's baseline and VD filter through the loop (reset_at, nees_at)
-    without losing a run, close to the EKF (the same linearisations; the reset differs at second order) but not
-    equal to it."""
-    scenario, registry = short
-    for sid in ("unaided", "vd-l1"):
-        base = resolve_strategy(sid, registry)
-        iekf = strategy_from_mapping(f"{sid}-iekf", {**base.to_dict(), "estimator": {"id": "iekf"}}, registry)
-        a = run_strategy(scenario, base, registry, (0, 1, 2), master_seed=7)
-        b = run_strategy(scenario, iekf, registry, (0, 1, 2), master_seed=7)
-        assert not b.diverged.any() and b.attrs["estimator"] == "iekf"
-        rms_a, rms_b = (np.sqrt(np.mean(r.arrays["pos_err"][:, 1:].astype(float) ** 2)) for r in (a, b))
-        assert abs(rms_b / rms_a - 1.0) < 0.05, (sid, rms_a, rms_b)
-        assert not np.array_equal(a.arrays["pos_err"], b.arrays["pos_err"])
-        assert np.isfinite(b.arrays["nees"]).all()

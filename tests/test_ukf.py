@@ -136,22 +136,6 @@ def test_the_strapdown_error_propagation_is_exact_at_zero_and_linearises_to_eq3(
     assert (np.abs(J - Phi) / row_scale).max() < 1e-5
 
 
-def test_it_steps_the_paper_filters(short):
-    """Named by a strategy, the UKF runs the paper's baseline and VD filter through the loop (its prediction through
-    the strapdown's propagate_errors) without losing a run, close to the EKF (same data, same updates: the
-    prediction differs by second-order terms) but not equal to it."""
-    scenario, registry = short
-    for sid in ("unaided", "vd-l1"):
-        base = resolve_strategy(sid, registry)
-        ukf = strategy_from_mapping(f"{sid}-ukf", {**base.to_dict(), "estimator": {"id": "ukf"}}, registry)
-        a = run_strategy(scenario, base, registry, (0, 1, 2), master_seed=7)
-        b = run_strategy(scenario, ukf, registry, (0, 1, 2), master_seed=7)
-        assert not b.diverged.any() and b.attrs["estimator"] == "ukf"
-        rms_a, rms_b = (np.sqrt(np.mean(r.arrays["pos_err"][:, 1:].astype(float) ** 2)) for r in (a, b))
-        assert abs(rms_b / rms_a - 1.0) < 0.05, (sid, rms_a, rms_b)
-        assert not np.array_equal(a.arrays["pos_err"], b.arrays["pos_err"])
-
-
 def test_bad_parameters_and_a_propagator_without_error_propagation_are_config_errors():
     with pytest.raises(ConfigError, match=r"^estimator ukf: alpha = 0: expected 0 < alpha <= 1$"):
         UnscentedErrorStateFilter(LAYOUT, np.eye(LAYOUT.size)[None], alpha=0)
