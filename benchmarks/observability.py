@@ -38,7 +38,7 @@ def analyse(strategies, seed: int, run: int):
     from navbench.plugins import load_registry
     from navbench.simulation.scenario import resolve_scenario, scenario_file
     from navbench.simulation.strategy import resolve_strategy
-    from navbench.study.observability import describe_direction, record_linearization, window_information
+    from navbench.study.observability import phase_rows, record_linearization
 
     registry = load_registry()
     path = scenario_file("morgado2014", registry)
@@ -47,28 +47,19 @@ def analyse(strategies, seed: int, run: int):
     rows, directions = [], []
     for sid in strategies:
         lin = record_linearization(scenario, resolve_strategy(sid, registry), registry, run=run, seed=seed)
-        labels = lin.labels()
         along = np.zeros(lin.layout.size)
         along[lin.layout.slice("att")] = field / np.linalg.norm(field)  # the rotation about the geomagnetic field
-        for phase, window in zip(PHASES, window_information(lin, WINDOWS)):
-            n = lin.layout.size
-            posterior = np.linalg.inv(np.eye(n) + window.scaled)
-            values = dict(zip(labels, window.sd_ratio))
-            values["att.field"] = float(np.sqrt(along @ posterior @ along))
-            for label, value in values.items():
-                rows.append((sid, *window.window_s, phase, label, value))
-            for rank in range(3):
-                directions.append((sid, *window.window_s, phase, rank + 1, window.eigenvalues[rank],
-                                   describe_direction(window.eigenvectors[:, rank], labels)))
+        sid_rows, sid_directions = phase_rows(lin, list(zip(PHASES, WINDOWS)), extra_axes={"att.field": along},
+                                              n_directions=3)
+        rows += [{"strategy": sid, **row} for row in sid_rows]
+        directions += [{"strategy": sid, **row} for row in sid_directions]
     return rows, directions
 
 
 def write_report(out: Path, rows, directions, command: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     import pandas as pd
+
+    from navbench.report.figures import plot_observability
 
     out.mkdir(parents=True, exist_ok=True)
     table = pd.DataFrame(rows, columns=["strategy", "t0_s", "t1_s", "phase", "axis", "sd_ratio"])
@@ -77,20 +68,7 @@ def write_report(out: Path, rows, directions, command: str) -> None:
     dirs.to_csv(out / "directions.csv", index=False, float_format="%.6g")
 
     strategies = list(dict.fromkeys(table["strategy"]))
-    fig, axes = plt.subplots(1, len(strategies), figsize=(4.2 * len(strategies), 4.6), sharey=True, squeeze=False)
-    for ax, sid in zip(axes[0], strategies):
-        sub = table[(table.strategy == sid) & table.axis.isin(SHOWN)]
-        grid = sub.pivot_table(index="axis", columns="t0_s", values="sd_ratio").reindex(list(SHOWN))
-        image = ax.imshow(np.log10(np.clip(grid.to_numpy(), 1e-4, 1.0)), vmin=-4, vmax=0, cmap="viridis",
-                          aspect="auto")
-        ax.set_xticks(range(len(WINDOWS)), [f"{a:g}-{b:g}" for a, b in WINDOWS], rotation=45, fontsize=8)
-        ax.set_yticks(range(len(SHOWN)), SHOWN, fontsize=8)
-        ax.set_title(sid)
-        ax.set_xlabel("window (s)")
-    fig.colorbar(image, ax=axes[0].tolist(), label="log10 (1σ left / prior 1σ)")
-    fig.suptitle("What each window's measurements determine (run 0, paper scenario)", fontsize=10)
-    fig.savefig(out / "sd_ratio.png", dpi=110, bbox_inches="tight")
-    plt.close(fig)
+    plot_observability(table.rename(columns={"strategy": "cell"}), out / "sd_ratio.png", SHOWN)
 
     lines = ["# Observability of the paper's filters, window by window", "",
              f"Made by `{command}` ({datetime.date.today().isoformat()}, Python {platform.python_version()}): run 0 "

@@ -943,12 +943,7 @@ def observability_table(config: Mapping[str, Any], cells: Mapping[str, Mapping[s
     from navbench.config import content_hash
     from navbench.simulation.scenario import Scenario
     from navbench.simulation.strategy import strategy_from_mapping
-    from navbench.study.observability import (
-        describe_direction,
-        mission_phases,
-        record_linearization,
-        window_information,
-    )
+    from navbench.study.observability import mission_phases, phase_rows, record_linearization
 
     rows, directions = [], []
     chosen = [cid for cid in cell_ids if not cells[cid].get("params")][:max_cells]
@@ -958,15 +953,10 @@ def observability_table(config: Mapping[str, Any], cells: Mapping[str, Mapping[s
         scenario = Scenario(data=data, key=content_hash(data), source="")
         strategy = strategy_from_mapping(entry["strategy"], config["strategies"][entry["strategy"]], registry)
         lin = record_linearization(scenario, strategy, registry, run=0, seed=seed)
-        labels = lin.labels()
         phases = mission_phases(float(data["scenario"]["duration_s"]), settle_s, cell_outages(config, entry))
-        for (phase, window), info in zip(phases, window_information(lin, [w for _, w in phases])):
-            for label, value in zip(labels, info.sd_ratio):
-                rows.append({"cell": cid, "t0_s": window[0], "t1_s": window[1], "phase": phase, "axis": label,
-                             "sd_ratio": float(value)})
-            directions.append({"cell": cid, "t0_s": window[0], "t1_s": window[1], "phase": phase,
-                               "eigenvalue": float(info.eigenvalues[0]),
-                               "direction": describe_direction(info.eigenvectors[:, 0], labels)})
+        cell_rows, cell_directions = phase_rows(lin, phases)
+        rows += [{"cell": cid, **row} for row in cell_rows]
+        directions += [{"cell": cid, **row} for row in cell_directions]
     columns = ["cell", "t0_s", "t1_s", "phase", "axis", "sd_ratio"]
     return (pd.DataFrame(rows, columns=columns),
             pd.DataFrame(directions, columns=["cell", "t0_s", "t1_s", "phase", "eigenvalue", "direction"]))

@@ -20,7 +20,7 @@ once the filter has settled), i.e. what the filter itself sees.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -170,6 +170,32 @@ def mission_phases(duration_s: float, settle_s: float, outages_s) -> list[tuple[
     return out
 
 
+def phase_rows(lin: Linearization, phases: Sequence[tuple[str, tuple[float, float]]], *,
+               extra_axes: Mapping[str, np.ndarray] | None = None, n_directions: int = 1
+               ) -> tuple[list[dict], list[dict]]:
+    """The tables of one recorded run over named mission phases ``[(phase, (t0, t1)), ...]``: per phase and axis the
+    1σ left as a fraction of the prior (``{"phase", "t0_s", "t1_s", "axis", "sd_ratio"}``), plus, per
+    ``extra_axes`` entry ``{label: direction (n,)}``, that of a direction (unit vector in the scaled error state,
+    e.g. the rotation about the geomagnetic field); and per phase its ``n_directions`` weakest directions
+    (``{"phase", "t0_s", "t1_s", "rank", "eigenvalue", "direction"}``, :func:`describe_direction`)."""
+    labels = lin.labels()
+    n = lin.layout.size
+    rows, directions = [], []
+    for (phase, _), info in zip(phases, window_information(lin, [w for _, w in phases])):
+        t0, t1 = info.window_s
+        values = dict(zip(labels, info.sd_ratio.tolist()))
+        if extra_axes:
+            posterior = np.linalg.inv(np.eye(n) + info.scaled)
+            values.update({label: float(np.sqrt(vec @ posterior @ vec)) for label, vec in extra_axes.items()})
+        rows += [{"phase": phase, "t0_s": t0, "t1_s": t1, "axis": label, "sd_ratio": float(value)}
+                 for label, value in values.items()]
+        directions += [{"phase": phase, "t0_s": t0, "t1_s": t1, "rank": rank + 1,
+                        "eigenvalue": float(info.eigenvalues[rank]),
+                        "direction": describe_direction(info.eigenvectors[:, rank], labels)}
+                       for rank in range(min(n_directions, n))]
+    return rows, directions
+
+
 def describe_direction(vector: np.ndarray, labels: Sequence[str], keep: float = 0.9) -> str:
     """The largest components of a unit direction, enough to hold ``keep`` of its squared length:
     ``"0.71 att.d − 0.70 bias_gyro.z"``."""
@@ -186,4 +212,4 @@ def describe_direction(vector: np.ndarray, labels: Sequence[str], keep: float = 
 
 
 __all__ = ["AXES", "Linearization", "WindowInformation", "describe_direction", "information_matrix",
-           "mission_phases", "record_linearization", "window_information"]
+           "mission_phases", "phase_rows", "record_linearization", "window_information"]
