@@ -578,13 +578,18 @@ def test_units_go_out_longest_first(registry):
 
     recorder = Recorder()
     run_matrix(plan, Store(), recorder, registry)
-    # An estimator declares its own cost factor: the UKF's cell weighs 6x its EKF twin's.
-    ukf = plan_of(matrix_text(("unaided", "u-ukf"), runs=2, extra="""
+    # An estimator declares its own cost factor: the UKF's cell weighs 6x its EKF twin's, 9x with the sigma update
+    # (an instance's declaration, from its parameters).
+    ukf = plan_of(matrix_text(("unaided", "u-ukf", "u-ukf-sigma"), runs=2, extra="""
         [strategies.u-ukf]
         estimator = { id = "ukf" }
         aiding = [{ id = "usbl_tight" }, { id = "magnetometer" }]
+        [strategies.u-ukf-sigma]
+        estimator = { id = "ukf", update = "sigma" }
+        aiding = [{ id = "usbl_tight" }, { id = "magnetometer" }]
         """), registry)
     assert ukf.cell("u-ukf").cost == 6.0 * ukf.cell("unaided").cost
+    assert ukf.cell("u-ukf-sigma").cost == 9.0 * ukf.cell("unaided").cost
     assert recorder.order == [("vd-l0", (0, 1, 2, 3)), ("vd-l1", (0, 1, 2, 3)), ("vd-l0", (4, 5)), ("vd-l1", (4, 5)),
                               ("unaided", (0, 1, 2, 3)), ("unaided", (4, 5))]
 

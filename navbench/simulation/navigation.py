@@ -174,9 +174,9 @@ def relative_step_cost(sources, estimator=None) -> float:
     for an error state of ``n`` entries (the base blocks and the sources' extra states) and ``s`` aiding sources (the
     covariance prediction and one update per source each touch the n x n covariance), times the estimator's own
     ``relative_step_cost`` attribute where it declares one (its cost per run-step against the paper's EKF's; the
-    ``ukf`` declares 6). For planning only (the order and size of a matrix's work units): it never changes a number.
-    Measured against it (``benchmarks/matrix.md``): the paper's ``vd-l*`` cells cost 2.2x an ``unaided`` cell per
-    run-step, the estimate says 1.9x."""
+    ``ukf`` declares 6, 9 with its sigma update). For planning only (the order and size of a matrix's work units):
+    it never changes a number. Measured against it (``benchmarks/matrix.md``): the paper's ``vd-l*`` cells cost 2.2x
+    an ``unaided`` cell per run-step, the estimate says 1.9x."""
     extra = tuple(block for src in sources for block in getattr(src, "extra_states", ()))
     n = ErrorLayout(BASE_ERROR_BLOCKS).extended(extra).size
     factor = float(getattr(estimator, "relative_step_cost", 1.0))

@@ -27,6 +27,9 @@ from navbench.errors import ConfigError
 from navbench.estimation.ekf import ErrorStateEKF, UpdateStats, discretize_taylor, merge_models, model_to_dense
 from navbench.protocols import BASE_ERROR_BLOCKS, ErrorModel, PropagationStep
 
+#: The planner's cost factor of the UKF with the sigma update (:attr:`UnscentedErrorStateFilter.relative_step_cost`).
+SIGMA_UPDATE_STEP_COST = 9.0
+
 
 def merwe_weights(n: int, alpha: float, beta: float, kappa: float) -> tuple[float, np.ndarray, np.ndarray]:
     """``(n + λ, Wm, Wc)`` of van der Merwe's scaled sigma points (2n + 1 weights each), as filterpy's
@@ -52,8 +55,9 @@ class UnscentedErrorStateFilter(ErrorStateEKF):
     (``backend`` is the linear update's; the prediction and the sigma update are numpy).
     """
 
-    #: Cost per run-step against the paper's EKF, for the matrix planner (``benchmarks/estimators.md``: 4.9x with
-    #: the VD source, 7.0x without, on the paper's mission).
+    #: Cost per run-step against the paper's EKF, for the matrix planner (``benchmarks/estimators.md``, 300-run
+    #: cells of the paper's mission: 9.3x without the VD source, 4.5x with it; their geometric mean ~6.5). With
+    #: ``update = "sigma"`` the instance declares :data:`SIGMA_UPDATE_STEP_COST` instead (12.8x and 6.7x: ~9.3).
     relative_step_cost = 6.0
 
     def __init__(self, layout, P0, n_runs: int | None = None, *, alpha: float = 1.0, beta: float = 2.0,
@@ -71,6 +75,8 @@ class UnscentedErrorStateFilter(ErrorStateEKF):
         super().__init__(layout, P0, n_runs, pd_check_every=pd_check_every, chunk_runs=chunk_runs, backend=backend)
         self.alpha, self.beta, self.kappa = float(alpha), float(beta), float(kappa)
         self.update_mode = update
+        if update == "sigma":
+            self.relative_step_cost = SIGMA_UPDATE_STEP_COST
         self._scale, self.wm, self.wc = merwe_weights(n, self.alpha, self.beta, self.kappa)
         names = layout.names
         base = tuple(name for name, _ in BASE_ERROR_BLOCKS)
@@ -196,4 +202,4 @@ def _cholesky_runs(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return out, pd
 
 
-__all__ = ["UnscentedErrorStateFilter", "merwe_weights"]
+__all__ = ["SIGMA_UPDATE_STEP_COST", "UnscentedErrorStateFilter", "merwe_weights"]
