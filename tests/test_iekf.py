@@ -170,10 +170,12 @@ def test_the_reset_leaves_the_group_errors_covariance_unchanged(backend):
 
 def test_the_compiled_reset_is_the_numpy_one():
     """The numba reset (retraction and transport on the kernels' runs-last P) against the numpy path on random
-    batched inputs with an extra block and a frozen run, to 1e-12 of each quantity's scale."""
+    batched inputs with an extra block and two frozen runs (one flagged, one whose P0 holds a NaN), to 1e-12 of each
+    quantity's scale; the frozen runs' P stays as it was, bit for bit."""
     n = 37  # not a multiple of the kernels' lanes
     nav = _nav(n)
     P0 = _spd(n, LAYOUT.size)
+    P0[7, 6, 0] = P0[7, 0, 6] = np.nan  # in the att rows the transport reads: a 0 · NaN would spread it
     x = RNG.normal(size=(n, LAYOUT.size)) * 0.2
     out = []
     for backend in ("numpy", "numba"):
@@ -185,8 +187,9 @@ def test_the_compiled_reset_is_the_numpy_one():
     (dx_a, P_a), (dx_b, P_b) = out
     for block in LAYOUT.names:
         np.testing.assert_allclose(dx_b[block], dx_a[block], rtol=0, atol=1e-12 * np.abs(dx_a[block]).max())
-    np.testing.assert_allclose(P_b, P_a, rtol=0, atol=1e-12 * np.abs(P_a).max())
-    assert np.array_equal(P_a[5], P0[5]) and np.array_equal(P_b[5], P0[5])
+    np.testing.assert_allclose(P_b, P_a, rtol=0, atol=1e-12 * np.nanmax(np.abs(P_a)))  # NaN where NaN alike
+    for r in (5, 7):
+        assert np.array_equal(P_a[r], P0[r], equal_nan=True) and np.array_equal(P_b[r], P0[r], equal_nan=True)
 
 
 def test_in_the_group_error_the_strapdown_transition_does_not_depend_on_the_estimate():

@@ -139,6 +139,12 @@ def compose(scenario: Scenario, strategy: Strategy, streams: RunStreams, registr
     return propagator, sources, setup
 
 
+def error_layout(sources) -> ErrorLayout:
+    """The error state of a strategy: the INS base blocks, then each aiding source's extra blocks in order."""
+    return ErrorLayout(BASE_ERROR_BLOCKS).extended(tuple(block for src in sources
+                                                         for block in getattr(src, "extra_states", ())))
+
+
 def check_composes(scenario: Scenario, strategy: Strategy, registry, where: str):
     """Build the strategy's components for one run (no truth, nothing computed), the estimator included, so that a
     parameter a component refuses (a range, a missing sensor) is a ConfigError naming ``where`` before any work, not
@@ -149,8 +155,7 @@ def check_composes(scenario: Scenario, strategy: Strategy, registry, where: str)
     try:
         composed = compose(scenario, strategy, RunStreams(0, (0,), scenario.name), registry,
                            sensor_models(scenario, registry))
-        extra = tuple(block for src in composed[1] for block in getattr(src, "extra_states", ()))
-        layout = ErrorLayout(BASE_ERROR_BLOCKS).extended(extra)
+        layout = error_layout(composed[1])
         estimator = build_estimator(strategy, registry, layout, np.eye(layout.size)[None])
     except NavbenchError as exc:
         raise ConfigError(f"{where}: {exc}") from None
@@ -177,8 +182,7 @@ def relative_step_cost(sources, estimator=None) -> float:
     ``ukf`` declares 6, 9 with its sigma update). For planning only (the order and size of a matrix's work units):
     it never changes a number. Measured against it (``benchmarks/matrix.md``): the paper's ``vd-l*`` cells cost 2.2x
     an ``unaided`` cell per run-step, the estimate says 1.9x."""
-    extra = tuple(block for src in sources for block in getattr(src, "extra_states", ()))
-    n = ErrorLayout(BASE_ERROR_BLOCKS).extended(extra).size
+    n = error_layout(sources).size
     factor = float(getattr(estimator, "relative_step_cost", 1.0))
     return float(n * n * (1 + len(sources))) * factor
 
@@ -232,8 +236,7 @@ class NavigationSystem:
         self.imu = self.sensors[inertial_id]
         noise = models[inertial_id].noise
         self.propagator, self.sources, _setup = compose(scenario, strategy, streams, registry, models)
-        extra = tuple(block for src in self.sources for block in getattr(src, "extra_states", ()))
-        self.layout = ErrorLayout(BASE_ERROR_BLOCKS).extended(extra)
+        self.layout = error_layout(self.sources)
         self.stateful = [s for s in self.sources if isinstance(s, StatefulAidingSource) and s.extra_states]
 
         self.nav, base_sd = initial_nav_state(scenario, truth, streams)
@@ -402,5 +405,6 @@ class NavigationSystem:
         )
 
 
-__all__ = ["BatchResult", "NavigationSystem", "build_estimator", "check_composes", "compose", "inertial_sensor_id",
-           "initial_nav_state", "is_inertial", "measure_sensors", "record_every", "relative_step_cost", "sensor_models"]
+__all__ = ["BatchResult", "NavigationSystem", "build_estimator", "check_composes", "compose", "error_layout",
+           "inertial_sensor_id", "initial_nav_state", "is_inertial", "measure_sensors", "record_every",
+           "relative_step_cost", "sensor_models"]

@@ -1,7 +1,7 @@
 """Compiled reset of the invariant EKF (numba): the group retraction and the covariance's transport, one loop over
 the runs. The numpy path of :class:`navbench_iekf.filter.InvariantEKF` (``backend="numpy"``) is the reference the
-tests hold these to (1e-12). The numpy reset costs ~0.4 ms (20 runs) to ~0.9 ms (300 runs) per step in
-small-array calls; with these the whole reset, the EKF's own included, costs ~20 to ~90 µs."""
+tests hold these to (1e-12). ``benchmarks/bench_iekf_reset.py``: the whole reset, the EKF's own included, costs
+17 µs (20 runs) and 139 µs (300 runs) per step with these, 0.36 ms and 1.1 ms in numpy's small-array calls."""
 
 from __future__ import annotations
 
@@ -65,28 +65,40 @@ def retract(pos, vel, d_att, d_vel, d_pos, diverged, out_vel, out_pos):
 def transport_groups(P_g, d_pos, d_vel, diverged, i_pos, i_vel, i_att):
     """``P ← A P Aᵀ`` in place for every live run, on the EKF kernels' runs-last layout ``P_g (groups, n, n, lanes)``
     (run r at group r // lanes, lane r % lanes); ``A = I + [δp×]`` in (pos, att) and ``[δv×]`` in (vel, att), the
-    blocks' first indices ``i_pos, i_vel, i_att``. Rows first (the att rows are unchanged), then the columns."""
-    lanes, n = P_g.shape[3], P_g.shape[1]
-    for r in range(d_pos.shape[0]):
-        if diverged[r]:
-            continue
-        g, l = r // lanes, r % lanes
+    blocks' first indices ``i_pos, i_vel, i_att``. Rows first (the att rows are unchanged), then the columns. The
+    lanes are the inner loop, branch-free (a frozen run's increment is selected away, so its P, NaN included, stays
+    as it was): the loops walk contiguous memory and vectorise (a loop over runs outside was 5x slower at 300 runs)."""
+    n_runs, lanes, n = d_pos.shape[0], P_g.shape[3], P_g.shape[1]
+    cross = np.empty((2, 3, lanes))  # the group's δp, δv per lane
+    live = np.empty(lanes, np.bool_)
+    for g in range(P_g.shape[0]):
         P = P_g[g]
-        for start, d in ((i_pos, d_pos), (i_vel, d_vel)):
-            dx, dy, dz = d[r, 0], d[r, 1], d[r, 2]
-            if dx == 0.0 and dy == 0.0 and dz == 0.0:
-                continue
+        first = g * lanes
+        n_lanes = min(lanes, n_runs - first)
+        for l in range(n_lanes):
+            live[l] = not diverged[first + l]
+            for c in range(3):
+                cross[0, c, l] = d_pos[first + l, c]
+                cross[1, c, l] = d_vel[first + l, c]
+        for which, start in ((0, i_pos), (1, i_vel)):
+            dx, dy, dz = cross[which, 0], cross[which, 1], cross[which, 2]
             for j in range(n):
-                px, py, pz = P[i_att, j, l], P[i_att + 1, j, l], P[i_att + 2, j, l]
-                P[start, j, l] += dy * pz - dz * py
-                P[start + 1, j, l] += dz * px - dx * pz
-                P[start + 2, j, l] += dx * py - dy * px
-        for start, d in ((i_pos, d_pos), (i_vel, d_vel)):
-            dx, dy, dz = d[r, 0], d[r, 1], d[r, 2]
-            if dx == 0.0 and dy == 0.0 and dz == 0.0:
-                continue
+                ax, ay, az = P[i_att, j], P[i_att + 1, j], P[i_att + 2, j]
+                rx, ry, rz = P[start, j], P[start + 1, j], P[start + 2, j]
+                for l in range(n_lanes):
+                    ok = live[l]
+                    px, py, pz = ax[l], ay[l], az[l]
+                    rx[l] += (dy[l] * pz - dz[l] * py) if ok else 0.0
+                    ry[l] += (dz[l] * px - dx[l] * pz) if ok else 0.0
+                    rz[l] += (dx[l] * py - dy[l] * px) if ok else 0.0
+        for which, start in ((0, i_pos), (1, i_vel)):
+            dx, dy, dz = cross[which, 0], cross[which, 1], cross[which, 2]
             for i in range(n):
-                px, py, pz = P[i, i_att, l], P[i, i_att + 1, l], P[i, i_att + 2, l]
-                P[i, start, l] += dy * pz - dz * py
-                P[i, start + 1, l] += dz * px - dx * pz
-                P[i, start + 2, l] += dx * py - dy * px
+                ax, ay, az = P[i, i_att], P[i, i_att + 1], P[i, i_att + 2]
+                rx, ry, rz = P[i, start], P[i, start + 1], P[i, start + 2]
+                for l in range(n_lanes):
+                    ok = live[l]
+                    px, py, pz = ax[l], ay[l], az[l]
+                    rx[l] += (dy[l] * pz - dz[l] * py) if ok else 0.0
+                    ry[l] += (dz[l] * px - dx[l] * pz) if ok else 0.0
+                    rz[l] += (dx[l] * py - dy[l] * px) if ok else 0.0
