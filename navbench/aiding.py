@@ -63,6 +63,15 @@ def _finite_runs(a: np.ndarray) -> np.ndarray:
     return np.isfinite(a).reshape(a.shape[0], -1).all(axis=1)
 
 
+_MAX_CONSTANTS = 32  # shared constants a source's cache keeps (a source has a few)
+
+
+def _is_constant(a: Any) -> bool:
+    """Whether ``a`` is an array that cannot change: read-only and owning its memory (a read-only *view* may see
+    its base change)."""
+    return type(a) is np.ndarray and not a.flags.writeable and a.base is None
+
+
 class SampledAidingSource(ABC):
     """An aiding source that reads one sensor's sample at the filter step (subclass it; write :meth:`measurement`).
 
@@ -118,7 +127,7 @@ class SampledAidingSource(ABC):
         if s is None:
             return None
         valid = data.valid[:, s]
-        if self.none_when_all_invalid and not np.any(valid):
+        if self.none_when_all_invalid and not valid.any():
             return None
         sample = {key: values[:, s] for key, values in data.values.items()}
         z, H, R, *rest = self.measurement(ctx, sample)
@@ -128,13 +137,12 @@ class SampledAidingSource(ABC):
                              f"n_rows = {self.n_rows}")
         cross_cov = rest[0] if rest else {}
         # Finiteness per run; an array shared by every run (no run axis) is checked once, before it is broadcast.
-        valid = valid & _finite_runs(z)
-        for arr in (R, *H.values(), *cross_cov.values()):
-            arr = np.asarray(arr)
-            valid = valid & (_finite_runs(arr) if arr.ndim == 3 else bool(np.isfinite(arr).all()))
-        H = {block: _run_axis(h, n) for block, h in H.items()}
-        R = _run_axis(R, n)
-        cross_cov = {block: _run_axis(c, n) for block, c in cross_cov.items()}
+        valid = valid & np.isfinite(z).all(axis=1)  # (z is (N, m): checked above)
+        R, valid = self._checked(R, n, valid)
+        H, cross_cov = dict(H), dict(cross_cov)
+        for blocks in (H, cross_cov):
+            for block, arr in blocks.items():
+                blocks[block], valid = self._checked(arr, n, valid)
         all_valid = bool(valid.all())
         if self.none_when_all_invalid and not all_valid and not valid.any():
             return None
@@ -147,6 +155,25 @@ class SampledAidingSource(ABC):
         R = np.where(mask, R, np.eye(m))
         cross_cov = {block: np.where(mask, c, 0.0) for block, c in cross_cov.items()}
         return AidingResult(z=z, H=H, R=R, valid=valid, cross_cov=cross_cov, gate=self.gate, measure=measure)
+
+    def _checked(self, a: Any, n: int, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``a`` with the run axis (a shared ``(r, c)`` matrix broadcast to ``(n, r, c)``, a view), and ``valid``
+        (N,) less the runs where ``a`` is not finite (every run, for a shared matrix that is not). A shared constant
+        (read-only and owning its memory: ``H = np.eye(3); H.setflags(write=False)``) is checked and broadcast once
+        for the source's life, not at every step: at a few runs those numpy calls were a sizeable part of a filter
+        step (``benchmarks/matrix.md``)."""
+        if _is_constant(a) and a.ndim == 2:
+            constants = self.__dict__.setdefault("_constants", {})
+            hit = constants.get(id(a))
+            if hit is None or hit[0] is not a or hit[1].shape[0] != n:  # (the entry keeps `a` alive: ids stay unique)
+                if len(constants) >= _MAX_CONSTANTS:  # a source that makes new constants at every step: no growth
+                    constants.clear()
+                hit = constants[id(a)] = (a, np.broadcast_to(a, (n, *a.shape)), bool(np.isfinite(a).all()))
+            return hit[1], valid if hit[2] else valid & False
+        a = np.asarray(a)
+        if a.ndim == 2:
+            return _run_axis(a, n), valid & bool(np.isfinite(a).all())
+        return a, valid & _finite_runs(a)
 
     def residual_at(self, ctx: StepContext, values: Mapping[str, np.ndarray], nav) -> np.ndarray:
         """The residual ``z (N', m)`` this step's sample ``values`` (tiled to N' runs) would give if the truth were

@@ -14,6 +14,7 @@ Block-sparse matrices
 
 from __future__ import annotations
 
+import bisect
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
@@ -137,9 +138,21 @@ class SensorData:
     outages_s: tuple[tuple[float, float], ...] = ()
 
     def sample_at(self, time_s: float, tol_s: float = 1e-6) -> int | None:
-        """Index of the sample taken at ``time_s`` (within ``tol_s``), or ``None`` when there is none."""
-        i = int(np.searchsorted(self.time_s, time_s - tol_s))
-        if i < len(self.time_s) and abs(self.time_s[i] - time_s) <= tol_s:
+        """Index of the sample taken at ``time_s`` (within ``tol_s``), or ``None`` when there is none.
+
+        The first sample at or after ``time_s − tol_s`` (``np.searchsorted``'s left side), when it is within
+        ``tol_s``. Every source asks at every filter step: a float64 ``time_s`` is searched as a list of Python
+        floats (``bisect``, ~0.3 µs, where ``np.searchsorted`` and numpy scalars cost ~3 µs), made on the first call
+        and remade whenever ``time_s`` is another array; ``time_s`` is not to be changed in place after that."""
+        times = self.__dict__.get("_time_list")
+        if times is None or times[0] is not self.time_s:
+            if not (type(self.time_s) is np.ndarray and self.time_s.dtype == np.float64 and self.time_s.ndim == 1):
+                i = int(np.searchsorted(self.time_s, time_s - tol_s))  # other types: their own arithmetic
+                return i if i < len(self.time_s) and abs(self.time_s[i] - time_s) <= tol_s else None
+            times = self.__dict__["_time_list"] = (self.time_s, self.time_s.tolist())
+        times = times[1]
+        i = bisect.bisect_left(times, time_s - tol_s)
+        if i < len(times) and abs(times[i] - time_s) <= tol_s:
             return i
         return None
 

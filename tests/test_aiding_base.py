@@ -238,3 +238,99 @@ def test_the_guide_documents_the_base_class():
     lines = code_lines()
     for method in (SampledAidingSource.__init__, SampledAidingSource.measurement):
         assert render(method) in lines, f"docs/authoring.md: add `{render(method)}` to a code block (§5)"
+
+
+class ConstantToy(ToyAiding):
+    """``ToyAiding`` whose ``H`` and ``R`` are read-only constants (checked and broadcast once) or, with
+    ``writable``, the same arrays left writable (checked at every step). It keeps a result with no valid run (so
+    the masking can be seen)."""
+
+    none_when_all_invalid = False
+
+    def __init__(self, writable=False):
+        super().__init__()
+        self.H, self.R = H_TOY.copy(), np.diag([4.0, 9.0])
+        if not writable:
+            self.H.setflags(write=False)
+            self.R.setflags(write=False)
+
+    def measurement(self, ctx, values):
+        return values["y"] - 3.0 * ctx.nav.pos_e[:, :2], {"pos": self.H}, self.R
+
+
+def test_a_read_only_constant_is_checked_once_and_the_result_is_the_same():
+    data, plain = toy_data(), ToyAiding()
+    src = ConstantToy()
+    for _ in range(2):  # the second step reads the cached broadcast
+        res, ref = src.residual(toy_ctx(data)), plain.residual(toy_ctx(data))
+        for got, want in ((res.z, ref.z), (res.H["pos"], ref.H["pos"]), (res.R, ref.R), (res.valid, ref.valid)):
+            assert got.shape == want.shape and np.array_equal(got, want)
+    cached = src.__dict__["_constants"]
+    assert {id(src.H), id(src.R)} <= cached.keys()
+    assert src.residual(toy_ctx(data)).H["pos"] is cached[id(src.H)][1]  # the same view, not rebuilt
+    # A different batch size is broadcast anew.
+    short = SensorData(time_s=data.time_s, values={"y": data.values["y"][:2]}, valid=data.valid[:2])
+    ctx = toy_ctx(short)
+    ctx.nav = ctx.nav.take(np.arange(2))
+    assert src.residual(ctx).H["pos"].shape == (2, 2, 3)
+
+
+def test_new_constants_at_every_step_do_not_grow_the_cache():
+    class FreshConstants(ToyAiding):
+        def measurement(self, ctx, values):
+            R = np.diag([4.0, 9.0])
+            R.setflags(write=False)
+            return values["y"] - 3.0 * ctx.nav.pos_e[:, :2], {"pos": H_TOY}, R
+
+    src, data = FreshConstants(), toy_data()
+    for _ in range(100):
+        assert src.residual(toy_ctx(data)).valid.all()
+    assert len(src.__dict__["_constants"]) <= 32
+
+
+def test_a_writable_matrix_is_checked_at_every_step():
+    """Only read-only arrays that own their memory are cached: a writable one (or a view) that turns NaN between
+    steps makes every run invalid at the step it does."""
+    data = toy_data()
+    src = ConstantToy(writable=True)
+    assert src.residual(toy_ctx(data)).valid.all()
+    src.R[1, 1] = np.nan
+    res = src.residual(toy_ctx(data))
+    assert not res.valid.any() and np.all(np.isfinite(res.R))
+    view_src = ConstantToy()
+    base = np.diag([4.0, 9.0])
+    view_src.R = base[:]  # a view: its base may change, so it is not a constant
+    view_src.R.setflags(write=False)
+    assert view_src.residual(toy_ctx(data)).valid.all()
+    base[0, 0] = np.inf
+    assert not view_src.residual(toy_ctx(data)).valid.any()
+
+
+def test_a_non_finite_constant_invalidates_every_run():
+    src = ConstantToy(writable=True)
+    src.H[0, 0] = np.nan
+    src.H.setflags(write=False)
+    res = src.residual(toy_ctx(toy_data()))
+    assert not res.valid.any() and np.all(res.z == 0.0) and np.all(res.H["pos"] == 0.0)
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_sample_at_is_searchsorted_within_the_tolerance(dtype):
+    """``SensorData.sample_at`` (a bisect on a float64 ``time_s``) against the definition by ``np.searchsorted``, at
+    the samples, next to them (inside and outside the tolerance) and between them, for an irregular series; and a
+    new ``time_s`` array is searched, not the old one's cached copy."""
+    rng = np.random.default_rng(4)
+    times = np.cumsum(rng.uniform(0.01, 0.3, 200)).astype(dtype)
+    data = SensorData(time_s=times, values={}, valid=np.ones((1, len(times)), bool))
+    queries = np.concatenate([times, times + 5e-7, times - 5e-7, times + 2e-6, times - 2e-6,
+                              rng.uniform(-1.0, float(times[-1]) + 1.0, 500)]).astype(float).tolist()
+
+    def by_searchsorted(t, tol=1e-6):
+        i = int(np.searchsorted(times, t - tol))
+        return i if i < len(times) and abs(times[i] - t) <= tol else None
+
+    got = [data.sample_at(t) for t in queries]
+    assert got == [by_searchsorted(t) for t in queries]
+    assert sum(g is not None for g in got) >= 3 * len(times)  # the samples and the within-tolerance neighbours
+    data.time_s = times + dtype(100.0)
+    assert data.sample_at(float(times[0])) is None and data.sample_at(float(data.time_s[0])) == 0

@@ -98,6 +98,27 @@ def test_kernel_matches_with_leading_axes_and_shared_inputs():
         np.testing.assert_allclose(got[key], want[key], rtol=0, atol=1e-9 * np.max(np.abs(want[key])))
 
 
+def test_the_one_point_per_run_fast_path_is_the_general_path():
+    """``_evaluate_compiled``'s shortcut for (N, ·) float64 C-contiguous inputs against the general path (taken by a
+    non-contiguous copy of the same inputs), bit for bit, for each order; and the shortcut is taken."""
+    compiled, _ = _plants(9, level=1)
+    point = _states(9, seed=21)
+    strided = tuple(np.asfortranarray(x) if x.ndim > 1 else x for x in point)  # same values, general path
+    assert not all(x.flags.c_contiguous for x in strided)
+    for order in (0, 1, 2):
+        fast = compiled._evaluate_compiled(*point, order=order)
+        general = compiled._evaluate_compiled(*strided, order=order)
+        assert fast.shape == general.shape and np.array_equal(fast, general), order
+    calls = []
+    original = infante_model._KERNELS[0].run
+    try:
+        infante_model._KERNELS[0].run = lambda *args: (calls.append(args[3].shape), original(*args))
+        compiled._evaluate_compiled(*point, order=1)
+    finally:
+        infante_model._KERNELS[0].run = original
+    assert calls == [(1, 9, 3)]
+
+
 @pytest.mark.parametrize("level", [1, 3])
 def test_a_run_alone_equals_the_run_in_its_batch(level):
     """Bit for bit: lanes never mix and no fastmath, so neither the group, the lane nor the batch size matters."""

@@ -98,3 +98,36 @@ def test_backend_is_checked():
 
     with pytest.raises(ConfigError, match=r"^propagator.strapdown.backend = 'gpu': expected 'numba' or 'numpy'"):
         StrapdownINS(backend="gpu")
+
+
+@pytest.mark.parametrize("angle", [1e-6, 0.05, 2.0, np.pi - 1e-4])  # series, moderate, large, numpy's near-π branch
+def test_compiled_true_error_equals_the_numpy_reference(angle):
+    """The error against the truth from the kernel and from numpy (``log_so3``): the differences bit for bit, δλ to
+    the rounding of its 3x3 product and atan2 (|δλ| ≤ π); near π the kernel hands over to numpy's branch; a run
+    whose state is NaN gets a NaN error either way."""
+    from types import SimpleNamespace
+
+    from navbench.protocols import SensorData
+
+    rng = np.random.default_rng(3)
+    n, index = 40, 7
+    nav, _, _ = _inputs(n, 1, seed=2, rate_scale=1.0)
+    axis = rng.normal(size=(n, 3))
+    err_rot = Rotation.from_rotvec(angle * axis / np.linalg.norm(axis, axis=1, keepdims=True))
+    mats = Rotation.random(10, random_state=4).as_matrix()
+    truth = SimpleNamespace(pos_e=rng.normal(size=(10, 3)), vel_e=rng.normal(size=(10, 3)), mat_eb=mats)
+    nav.mat_eb = err_rot.as_matrix() @ mats[index]  # R̂ = exp(δλ) R
+    nav.pos_e[5] = np.nan
+    nav.mat_eb[6, 0, 0] = np.nan
+    inertial = SensorData(time_s=np.arange(10.0), values={}, valid=np.ones((n, 10), bool),
+                          truth={"bias_acc_b": rng.normal(size=(n, 10, 3)), "bias_gyro_b": rng.normal(size=(n, 10, 3))})
+    got = StrapdownINS(backend="numba").true_error(nav, truth, index, inertial)
+    want = StrapdownINS(backend="numpy").true_error(nav, truth, index, inertial)
+    assert got.keys() == want.keys()
+    for block in ("pos", "vel", "bias_acc", "bias_gyro"):
+        np.testing.assert_array_equal(got[block], want[block])
+    np.testing.assert_allclose(got["att"], want["att"], rtol=0, atol=1e-14, equal_nan=True)
+    assert np.isnan(got["att"][6]).all() and np.isnan(got["pos"][5]).all()
+    ok = np.ones(n, bool)
+    ok[6] = False
+    np.testing.assert_allclose(got["att"][ok], err_rot.as_rotvec()[ok], rtol=0, atol=1e-9)  # the error put in

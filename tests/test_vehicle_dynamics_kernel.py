@@ -110,3 +110,33 @@ def test_a_bad_actuator_sample_holds_the_runs_last_good_one():
         np.testing.assert_array_equal(valid_vd, fresh)
         np.testing.assert_array_equal(fctrl[1:], data.values["fctrl"][1:, s])
         np.testing.assert_array_equal(fctrl[0], data.values["fctrl"][0, s0 if stale else s])
+
+
+@pytest.mark.parametrize("n", [1, 7, 150])
+def test_to_body_has_einsums_bits(n):
+    """The rotation kernel against the einsum it stands for, bit for bit (the VD source relies on it: its results did
+    not change when it came in), on random matrices and vectors spanning six decades."""
+    from navbench_vehicle_dynamics._kernels import to_body
+
+    rng = np.random.default_rng(n)
+    mat = rng.standard_normal((n, 3, 3)) * 10.0 ** rng.integers(-3, 3, (n, 3, 3))
+    vec = rng.standard_normal((n, 3)) * 10.0 ** rng.integers(-3, 3, (n, 3))
+    out = np.empty((n, 3))
+    to_body(mat, vec, out)
+    assert np.array_equal(out, np.einsum("nji,nj->ni", mat, vec))
+
+
+def test_the_extra_states_noise_blocks_are_shared_read_only_constants():
+    """G and the PSD are built once (read-only, so the filter and the base class may cache them); the settling
+    phase's PSD is the looser one; each step's model gets its own dicts."""
+    kit = make_context(n_runs=3, duration_s=6.0)
+    src = VehicleDynamicsAiding(setup=kit.setup(), settle_s=1.0)
+    src.initial_covariance(kit.step_context(9, _layout_of(src)).nav)
+    early, late = (src.propagate(kit.step_context(k, _layout_of(src))) for k in (10, 100))  # t = 0.2 s, 2 s
+    assert early.psd["vd_omega_model"].tolist() == [src.settle_omega_psd] * 3
+    assert late.psd["vd_omega_model"].tolist() == [src.omega_model_psd] * 3
+    assert src.settle_omega_psd > src.omega_model_psd
+    assert early.G is not late.G and early.G[("omega", "vd_omega_model")] is late.G[("omega", "vd_omega_model")]
+    for block in (*late.G.values(), *late.psd.values()):
+        assert not block.flags.writeable
+    np.testing.assert_array_equal(late.G[("omega", "vd_omega_model")], np.eye(3))

@@ -596,15 +596,20 @@ class _UpdatePlan:
             buffers = self._kernel_buffers[P_g.shape, m, self._arena.generation] = (*views[:4], views[4:])
         z_g, H_g, R_g, M_g, scratch = buffers
         # An empty tuple cannot be iterated in numba: no cross-covariance packs one empty (0, m) block.
-        H_blocks = tuple(_f64(result.H[name], n_runs) for name in self._h_keys)
-        M_blocks = tuple(_f64(result.cross_cov[name], n_runs) for name in self._g_keys) or (np.zeros((0, m)),)
+        H, M = result.H, result.cross_cov
+        H_blocks = tuple([_f64(H[name], n_runs) for name in self._h_keys])
+        M_blocks = tuple([_f64(M[name], n_runs) for name in self._g_keys]) or (np.zeros((0, m)),)
         _kernels().pack_result(z, z_g, H_g, self._h_pack, H_blocks, M_g, self._g_pack if self.g.size else _EMPTY_SLOT2,
                                M_blocks, _f64(result.R, n_runs), R_g)  # fmt: skip
         nu, S, nis = np.empty((n_runs, m)), np.empty((n_runs, m, m)), np.empty(n_runs)
         applied, gated = np.empty(n_runs, bool), np.empty(n_runs, bool)
         args = (x, P_g, diverged, valid, z_g, H_g, self.h.idx, R_g, M_g, self.g.idx, self.hg_in_h.idx,
                 self.hg_in_g.idx, float(result.gate), NEG_VAR_TOL, nu, S, nis, applied, gated, *scratch)  # fmt: skip
-        return args, UpdateStats(innovation=nu, S=S, nis=nis, applied=applied, gated=gated)
+        # (The frozen dataclass's __init__, five object.__setattr__ calls, costs ~2 µs at every update: its fields are
+        # set directly. Still frozen: assigning a field afterwards raises.)
+        stats = object.__new__(UpdateStats)
+        stats.__dict__.update(innovation=nu, S=S, nis=nis, applied=applied, gated=gated)
+        return args, stats
 
 
 def _nees_numpy(P: np.ndarray, dx: np.ndarray) -> np.ndarray:
@@ -704,7 +709,7 @@ class _KernelPredictPlan:
     nothing. See :func:`navbench.estimation._ekf_kernels.predict`.
     """
 
-    def __init__(self, layout: ErrorLayout, model: ErrorModel, arena: _KernelArena):
+    def __init__(self, layout: ErrorLayout, model: ErrorModel, arena: _KernelArena, structure=None):
         slices, n = _block_slices(layout)
         noise, n_noise = {}, 0
         for name, value in model.psd.items():
@@ -724,6 +729,24 @@ class _KernelPredictPlan:
         self._f_slots, self._g_slots = (np.array([(off, nr, nc) for _, off, nr, nc in slots], np.intp).reshape(-1, 3)
                                         for slots in (self.f_slots, self.g_slots))  # fmt: skip
         self._psd_slots = np.array([(sl.start, sl.stop - sl.start, 1) for _, sl in self.psd_slots], np.intp)
+        # What kernel_args hands the packer at every step: (the (model, key) of each block, slots, stand-in for no
+        # block) of F, G and psd. ``structure``: the key tuples of the models merged into ``model`` (one model
+        # when None): each block is read from the model that gives it, without merging their dicts at every step;
+        # a noise that several models name is the first's, and the others' PSDs are checked against it per step.
+        structure = structure or ((tuple(model.F), tuple(model.G), tuple(model.psd)),)
+        owner = [{}, {}, {}]
+        for i, keys in enumerate(structure):
+            for which in range(3):
+                for key in keys[which]:
+                    owner[which].setdefault(key, i)
+        self._pack_plan = tuple((tuple((owner[which][k], k) for k in keys), slots if len(slots) else _EMPTY_SLOT,
+                                 empty) for which, keys, slots, empty in
+                                ((0, self._f_keys, self._f_slots, _EMPTY_BLOCK),
+                                 (1, self._g_keys, self._g_slots, _EMPTY_BLOCK),
+                                 (2, self._psd_keys, self._psd_slots, _EMPTY_PSD)))  # fmt: skip
+        self._shared_noise = tuple((name, owner[2][name], tuple(i for i, keys in enumerate(structure)
+                                                                 if name in keys[2] and i != owner[2][name]))
+                                   for name in owner[2] if sum(name in keys[2] for keys in structure) > 1)
         # Element-level patterns and the compact (CSR-ordered) storage of every sparse matrix the kernel forms.
         a = np.zeros((n, n), bool)
         a[self.f_row, self.f_col] = True
@@ -794,19 +817,26 @@ class _KernelPredictPlan:
             if value.shape[-2:] != shape or value.ndim not in (2, 3) or (value.ndim == 3 and len(value) != n_runs):
                 raise ValueError(f"error-model block {key!r} has shape {value.shape} for {n_runs} runs of {shape}")
 
-    def kernel_args(self, x, P_g, diverged, model: ErrorModel, dt: float) -> tuple:
-        """The blocks packed runs-last; the arguments of the predict kernel (:func:`._ekf_kernels.predict`)."""
-        f_pack, g_pack, psd_pack, scratch = self._buffers(x.shape[0])
+    def kernel_args(self, x, P_g, diverged, models: Sequence[ErrorModel], dt: float) -> tuple:
+        """The blocks of ``models`` (of this plan's structure) packed runs-last; the arguments of the predict kernel
+        (:func:`._ekf_kernels.predict`)."""
+        n_runs = x.shape[0]
+        f_pack, g_pack, psd_pack, scratch = self._buffers(n_runs)
+        for name, first, others in self._shared_noise:  # merge_models's rule: one process, one PSD
+            known = models[first].psd[name]
+            for i in others:
+                if models[i].psd[name] is not known and not np.array_equal(known, models[i].psd[name]):
+                    raise ValueError(f"noise {name!r} is given two different PSDs by the merged error models")
         # An empty tuple cannot be iterated in numba: a model without F (G, psd) blocks packs one empty block.
-        blocks = [tuple(_f64(d[k], len(x)) for k in keys) or (empty,) for d, keys, empty in
-                  ((model.F, self._f_keys, _EMPTY_BLOCK), (model.G, self._g_keys, _EMPTY_BLOCK),
-                   (model.psd, self._psd_keys, _EMPTY_PSD))]  # fmt: skip
-        slots = [s if len(s) else _EMPTY_SLOT for s in (self._f_slots, self._g_slots, self._psd_slots)]
+        (f_src, f_slots, f_empty), (g_src, g_slots, g_empty), (psd_src, psd_slots, psd_empty) = self._pack_plan
+        f_blocks = tuple([_f64(models[i].F[k], n_runs) for i, k in f_src]) or (f_empty,)
+        g_blocks = tuple([_f64(models[i].G[k], n_runs) for i, k in g_src]) or (g_empty,)
+        psd_blocks = tuple([_f64(models[i].psd[k], n_runs) for i, k in psd_src]) or (psd_empty,)
         try:
-            _kernels().pack_model(len(x), f_pack, slots[0], blocks[0], g_pack, slots[1], blocks[1],
-                                  psd_pack, slots[2], blocks[2])  # fmt: skip
+            _kernels().pack_model(n_runs, f_pack, f_slots, f_blocks, g_pack, g_slots, g_blocks, psd_pack, psd_slots,
+                                  psd_blocks)  # fmt: skip
         except ValueError:
-            self._raise_shape(model, len(x))
+            self._raise_shape(merge_models(models), len(x))
             raise
         psi_ptr, psi_idx, qt_ij, b_map, c_off = self.patterns
         return (x, P_g, diverged, f_pack, self.f_pos, g_pack, self.g_pos, self.g_col, psd_pack, *self.progs,
@@ -832,8 +862,10 @@ MAX_LANES = 100
 
 @lru_cache(maxsize=256)
 def _lanes(n_runs: int) -> int:
-    """The group size (a multiple of 4, one AVX2 register) that computes ``n_runs`` cheapest, padding included."""
-    return min(range(4, MAX_LANES + 1, 4), key=lambda lanes: -(-n_runs // lanes) * (lanes + LANE_OVERHEAD))
+    """The group size that computes ``n_runs`` cheapest, padding included: a multiple of 4 (one AVX2 register), or
+    1 or 2 (a batch of one or two runs, which a 4-lane group would compute two to four times; runs never mix, so a
+    run's results do not depend on its group size)."""
+    return min((1, 2, *range(4, MAX_LANES + 1, 4)), key=lambda lanes: -(-n_runs // lanes) * (lanes + LANE_OVERHEAD))
 
 _KERNELS: list = []  # [module or None] once the numba import has been tried
 
@@ -1006,12 +1038,13 @@ class ErrorStateEKF:
 
     # -- predict ----------------------------------------------------------------------------------------------
     def predict(self, model: ErrorModel | Sequence[ErrorModel], dt: float) -> None:
-        """Propagate ``x, P`` over ``dt`` s with the continuous model(s); several are merged by :func:`merge_models`."""
-        if not isinstance(model, ErrorModel):
-            model = merge_models(model)
+        """Propagate ``x, P`` over ``dt`` s with the continuous model(s); several are merged by :func:`merge_models`
+        (the numba backend packs them without merging: the same blocks, checked by a merge once per structure)."""
         if self._kernels is not None:
             self._kernels.predict(*self._predict_args(model, dt))
         else:
+            if not isinstance(model, ErrorModel):
+                model = merge_models(model)
             key = (tuple(model.F), tuple(model.G), tuple(model.psd))
             plan = self._predict_plans.get(key)
             if plan is None:
@@ -1022,13 +1055,15 @@ class ErrorStateEKF:
         if self.pd_check_every and self._n_predicts % self.pd_check_every == 0:
             self._check_pd()
 
-    def _predict_args(self, model: ErrorModel, dt: float) -> tuple:
-        key = (tuple(model.F), tuple(model.G), tuple(model.psd))
+    def _predict_args(self, model: ErrorModel | Sequence[ErrorModel], dt: float) -> tuple:
+        models = (model,) if isinstance(model, ErrorModel) else tuple(model)
+        key = tuple([(tuple(m.F), tuple(m.G), tuple(m.psd)) for m in models])
         plan = self._predict_plans.get(key)
-        if plan is None:
-            plan = self._predict_plans[key] = _KernelPredictPlan(self.layout, model, self._arena)
+        if plan is None:  # the merge checks the structure (no block given twice), once per structure
+            plan = _KernelPredictPlan(self.layout, merge_models(models), self._arena, key)
+            self._predict_plans[key] = plan
         self._own_arrays()
-        return plan.kernel_args(self.x, self._kernel_P(), self.diverged, model, dt)
+        return plan.kernel_args(self.x, self._kernel_P(), self.diverged, models, dt)
 
     def _update_args(self, result: AidingResult) -> tuple[tuple, UpdateStats]:
         key = (tuple(result.H), tuple(result.cross_cov))

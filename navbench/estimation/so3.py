@@ -59,6 +59,9 @@ def exp_so3(rotvec: np.ndarray) -> np.ndarray:
     return out
 
 
+_VEE_ROW, _VEE_COL = np.array([2, 0, 1]), np.array([1, 2, 0])
+
+
 def log_so3(mat: np.ndarray) -> np.ndarray:
     """Rotation vector of a rotation matrix (inverse of :func:`exp_so3`), angle in [0, π]: ``(..., 3, 3) -> (..., 3)``.
 
@@ -68,10 +71,10 @@ def log_so3(mat: np.ndarray) -> np.ndarray:
     mat = np.asarray(mat, dtype=float)
     trace = np.trace(mat, axis1=-2, axis2=-1)
     cos_theta = np.clip(0.5 * (trace - 1.0), -1.0, 1.0)
-    vee = 0.5 * np.stack(
-        [mat[..., 2, 1] - mat[..., 1, 2], mat[..., 0, 2] - mat[..., 2, 0], mat[..., 1, 0] - mat[..., 0, 1]], axis=-1
-    )  # = sin θ · axis
-    sin_theta = np.linalg.norm(vee, axis=-1)
+    # (R₂₁ − R₁₂, R₀₂ − R₂₀, R₁₀ − R₀₁) by two gathers; the norm as np.linalg.norm forms it (√Σx², the same bits)
+    # without its argument handling: this runs at every recorded step.
+    vee = 0.5 * (mat[..., _VEE_ROW, _VEE_COL] - mat[..., _VEE_COL, _VEE_ROW])  # = sin θ · axis
+    sin_theta = np.sqrt(np.add.reduce(vee * vee, axis=-1))
     # atan2 is well conditioned at every angle, unlike arccos near 0 and π.
     theta = np.arctan2(sin_theta, cos_theta)
     small = theta < _SMALL_ANGLE
@@ -79,7 +82,7 @@ def log_so3(mat: np.ndarray) -> np.ndarray:
     scale = np.where(small, 1.0 + theta**2 / 6.0, theta / np.where(small, 1.0, sin_theta))
     rotvec = vee * scale[..., None]
     near_pi = theta > np.pi - 1e-3
-    if np.any(near_pi):
+    if near_pi.any():
         # R = I + (1 − cos θ) [n×]² = cos θ I + (1 − cos θ) n nᵀ  (sin θ ≈ 0): take n from the largest diagonal entry.
         sym = (mat[near_pi] + np.swapaxes(mat[near_pi], -1, -2)) / 2.0
         nn = (sym - cos_theta[near_pi][..., None, None] * np.eye(3)) / (1.0 - cos_theta[near_pi])[..., None, None]

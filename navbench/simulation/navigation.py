@@ -322,15 +322,17 @@ class NavigationSystem:
         reset_at = getattr(self.estimator, "reset_at", None)
         nees_at = getattr(self.estimator, "nees_at", None)
 
+        # The truth's Euler angles at every recorded step, in one call (the same for every run; per record they were
+        # a sizeable part of its cost at a few runs).
+        truth_euler = so3.euler_from_mat(truth.mat_eb[np.arange(n_out) * (self.record_every * self.steps_per_update)])
+
         def record(j: int, k: int) -> None:
             i_imu = k * self.steps_per_update
             err = self._true_error(i_imu)
             arrays["pos_err"][:, j] = err["pos"]
             arrays["vel_err"][:, j] = err["vel"]
             arrays["att_err"][:, j] = err["att"]
-            arrays["euler_err"][:, j] = so3.angle_wrap(
-                so3.euler_from_mat(self.nav.mat_eb) - so3.euler_from_mat(truth.mat_eb[i_imu])
-            )
+            arrays["euler_err"][:, j] = so3.angle_wrap(so3.euler_from_mat(self.nav.mat_eb) - truth_euler[j])
             diag = np.sqrt(np.clip(self.estimator.variances(), 0.0, None))
             arrays["pos_sd"][:, j] = diag[:, 0:3]
             arrays["vel_sd"][:, j] = diag[:, 3:6]
@@ -381,8 +383,9 @@ class NavigationSystem:
             self.propagator.correct(self.nav, dx)
             for src in self.stateful:
                 src.correct({b: dx[b] for b, _ in src.extra_states}, ctx)
-            newly = self.estimator.diverged & np.isnan(diverged_at)
-            diverged_at[newly] = k * self.dt
+            if self.estimator.diverged.any():  # (one test at the common step, where no run has diverged)
+                newly = self.estimator.diverged & np.isnan(diverged_at)
+                diverged_at[newly] = k * self.dt
             if j >= 0:
                 record(j, k)
 

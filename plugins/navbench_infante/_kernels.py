@@ -147,7 +147,10 @@ def pack(dyn, layout: tuple[int, ...], jacobian_columns: tuple[int, ...]) -> Pla
 
 def lanes_for(n_runs: int) -> int:
     """Group size for ``n_runs``: the multiple of 4 (one AVX2 register) up to :data:`MAX_LANES` that needs the
-    fewest groups, the smallest such (least padding of the last group's loops)."""
+    fewest groups, the smallest such (least padding of the last group's loops); one or two runs alone are one
+    group of their own size (not padded to four: lanes never mix, so a run's bits do not depend on it)."""
+    if n_runs <= 2:
+        return max(n_runs, 1)
     groups = max(1, -(-n_runs // MAX_LANES))
     per_group = -(-n_runs // groups)
     return max(4, 4 * -(-per_group // 4))

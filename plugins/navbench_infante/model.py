@@ -290,6 +290,7 @@ BACKENDS = ("numba", "numpy")
 
 _KERNELS: list = []  # [module or None] once the numba import has been tried
 _KERNEL_TAILS = ((3,), (3,), (3, 3), (5,))  # trailing shapes of vel_b, omega_b, mat_eb, fctrl
+_F64 = np.dtype(np.float64)
 
 
 def _kernels():
@@ -562,6 +563,15 @@ class InfanteDynamics:
         """:meth:`_evaluate` by the compiled kernel: (…, N, 6, X), or (order 0) (…, N, 6), q̇ if ``apply_minv``
         else τ − C q. Inputs with fewer leading axes than the others (a shared R or f_ctrl) are not copied."""
         kernels, tables = _KERNELS[0], self._tables()
+        n_cols = kernels.N_COLS[order]
+        n = vel_b.shape[0] if type(vel_b) is np.ndarray and vel_b.ndim == 2 else -1
+        if n >= 0 and all(type(x) is np.ndarray and x.dtype is _F64 and x.shape == (n, *tail) and x.flags.c_contiguous
+                          for x, tail in zip((vel_b, omega_b, mat_eb, fctrl), _KERNEL_TAILS)):
+            # The common call (one point per run, (N, ·) each): the general path below with its shapes known.
+            out = np.empty((1, n, 6, n_cols))
+            kernels.run(tables, order, apply_minv, vel_b.reshape(1, n, 3), omega_b.reshape(1, n, 3),
+                        mat_eb.reshape(1, n, 3, 3), fctrl.reshape(1, n, 5), out)
+            return out.reshape(n, 6) if order == 0 else out.reshape(n, 6, n_cols)
         # (Plain Python below: at N ~ 100 the numpy helpers' ~1-2 µs per call would be a sizeable part of the cost.)
         args = [x if type(x) is np.ndarray and x.dtype == np.float64 else np.asarray(x, dtype=float)
                 for x in (vel_b, omega_b, mat_eb, fctrl)]
@@ -576,7 +586,6 @@ class InfanteDynamics:
                 x = np.broadcast_to(x, (*lead, n, *tail))
             x = x.reshape(-1, n, *tail)  # (L or 1, N, tail)
             args[i] = x if x.flags.c_contiguous else np.ascontiguousarray(x)
-        n_cols = kernels.N_COLS[order]
         out = np.empty((n_lead, n, 6, n_cols))
         kernels.run(tables, order, apply_minv, *args, out)
         return out.reshape(*lead, n, 6) if order == 0 else out.reshape(*lead, n, 6, n_cols)

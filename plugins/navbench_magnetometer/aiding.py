@@ -36,6 +36,9 @@ class MagnetometerAiding(SampledAidingSource):
         sigma_nt = float(mag.noise_sd_t) * TESLA_TO_NT
         self.R = sigma_nt**2 * np.eye(3)
         self.H_att = -so3.skew(self.field_e_nt)
+        # Read-only constants: SampledAidingSource checks and broadcasts them once, not at every step.
+        self.R.setflags(write=False)
+        self.H_att.setflags(write=False)
 
     def measurement(self, ctx: StepContext, values: Mapping[str, np.ndarray]) -> tuple:
         """``z = R̂ m_b − m_e`` (N, 3) nT, ``H`` {"att": −[m_e×]}, ``R = σ² I`` nT²."""

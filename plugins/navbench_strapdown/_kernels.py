@@ -1,5 +1,6 @@
 """Compiled kernels of the strapdown INS: the ``"numba"`` backend of :meth:`navbench_strapdown.StrapdownINS.propagate`
-(the cycle), ``correct`` and the error model's blocks (:func:`error_model_blocks`).
+(the cycle), ``correct``, the error model's blocks (:func:`error_model_blocks`) and the error against the truth
+(:func:`true_error`).
 
 One loop over the runs, scalar code inside a run: the numpy path's formulas (bias compensation, the bilinear
 coning / sculling / scrolling forms, the exact rotation compensation, Rodrigues, one Newton–Schulz step), so the two
@@ -216,3 +217,36 @@ def error_model_blocks(mat_eb, omega_b, force_b, dt, mat_mid, neg_mat, neg_force
         neg_force_x[n, 0, 0], neg_force_x[n, 0, 1], neg_force_x[n, 0, 2] = 0.0, fz, -fy  # −[f×]
         neg_force_x[n, 1, 0], neg_force_x[n, 1, 1], neg_force_x[n, 1, 2] = -fz, 0.0, fx
         neg_force_x[n, 2, 0], neg_force_x[n, 2, 1], neg_force_x[n, 2, 2] = fy, -fx, 0.0
+
+
+@njit(**_JIT)
+def true_error(pos, vel, mat, bias_acc, bias_gyro, pos_true, vel_true, mat_true, bias_acc_true, bias_gyro_true,
+               small_angle, d_pos, d_vel, d_att, d_bias_acc, d_bias_gyro):
+    """The estimate's error against one truth sample for every run, into ``d_*`` (N, 3): differences of the
+    state's (N, 3) arrays and the truth's (3,) (the biases' truth is per run, (N, 3)), and ``δλ = log(R̂ Rᵀ)``
+    (R = mat_true (3, 3)) by :func:`navbench.estimation.so3.log_so3`'s formulas away from π: θ = atan2(|v|, cos θ)
+    with ``v`` the antisymmetric part, the series below ``small_angle``. Returns whether some run is within 1e-3
+    of π (that branch is numpy's: the caller takes the numpy path then)."""
+    near_pi = False
+    m = np.empty((3, 3))
+    for n in range(pos.shape[0]):
+        for c in range(3):
+            d_pos[n, c] = pos[n, c] - pos_true[c]
+            d_vel[n, c] = vel[n, c] - vel_true[c]
+            d_bias_acc[n, c] = bias_acc[n, c] - bias_acc_true[n, c]
+            d_bias_gyro[n, c] = bias_gyro[n, c] - bias_gyro_true[n, c]
+        for i in range(3):
+            for j in range(3):
+                m[i, j] = mat[n, i, 0] * mat_true[j, 0] + mat[n, i, 1] * mat_true[j, 1] + mat[n, i, 2] * mat_true[j, 2]
+        cos_theta = 0.5 * ((m[0, 0] + m[1, 1] + m[2, 2]) - 1.0)
+        if cos_theta < -1.0:  # np.clip, which keeps a NaN
+            cos_theta = -1.0
+        elif cos_theta > 1.0:
+            cos_theta = 1.0
+        v0, v1, v2 = 0.5 * (m[2, 1] - m[1, 2]), 0.5 * (m[0, 2] - m[2, 0]), 0.5 * (m[1, 0] - m[0, 1])
+        sin_theta = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+        theta = math.atan2(sin_theta, cos_theta)
+        scale = 1.0 + theta * theta / 6.0 if theta < small_angle else theta / sin_theta
+        d_att[n, 0], d_att[n, 1], d_att[n, 2] = v0 * scale, v1 * scale, v2 * scale
+        near_pi = near_pi or theta > math.pi - 1e-3
+    return near_pi

@@ -216,7 +216,7 @@ def _bilinear_coefficients(n_steps: int, dt_high: float, corrections: bool) -> _
 
 def _compiled(name: str):
     """The compiled kernel ``name`` of :mod:`navbench_strapdown._kernels` (``propagate``: the cycle, ``correct``,
-    ``error_model_blocks``), or None without numba."""
+    ``error_model_blocks``, ``true_error``), or None without numba."""
     try:
         from navbench_strapdown import _kernels
     except ImportError:
@@ -369,6 +369,7 @@ class StrapdownINS:
         self._kernel = _compiled("propagate") if backend in (None, "numba") else None
         self._correct_kernel = _compiled("correct") if self._kernel is not None else None
         self._error_model_kernel = _compiled("error_model_blocks") if self._kernel is not None else None
+        self._true_error_kernel = _compiled("true_error") if self._kernel is not None else None
         if backend == "numba" and self._kernel is None:
             raise ConfigError("propagator.strapdown.backend = 'numba': numba does not import here; use 'numpy'")
         #: "numba" or "numpy": how :meth:`propagate` computes.
@@ -482,12 +483,21 @@ class StrapdownINS:
         nav.bias_acc_b -= dx["bias_acc"]
         nav.bias_gyro_b -= dx["bias_gyro"]
 
-    @staticmethod
-    def true_error(nav: NavState, truth: Truth, index: int, inertial: SensorData) -> dict[str, np.ndarray]:
+    def true_error(self, nav: NavState, truth: Truth, index: int, inertial: SensorData) -> dict[str, np.ndarray]:
         """The error of ``nav`` against truth sample ``index`` in the paper's definition (eq. 3): δp = p̂ − p,
         δv = v̂ − v, δλ with R̃(δλ) = R̂ Rᵀ, δb = b̂ − b (the inertial sensor's true biases over the interval that
-        ended at ``index``); {block: (N, 3)}."""
+        ended at ``index``); {block: (N, 3)}. The numba backend forms them in one compiled call (the same formulas;
+        δλ agrees with :func:`~navbench.estimation.so3.log_so3` to rounding), numpy with ``log_so3``."""
         bias_index = max(index - 1, 0)
+        if self._true_error_kernel is not None and nav.mat_eb.dtype == np.float64:
+            err = {block: np.empty((nav.n_runs, 3)) for block in ("pos", "vel", "att", "bias_acc", "bias_gyro")}
+            near_pi = self._true_error_kernel(
+                nav.pos_e, nav.vel_e, nav.mat_eb, nav.bias_acc_b, nav.bias_gyro_b, truth.pos_e[index],
+                truth.vel_e[index], truth.mat_eb[index], inertial.truth["bias_acc_b"][:, bias_index],
+                inertial.truth["bias_gyro_b"][:, bias_index], _SO3_SMALL_ANGLE, err["pos"], err["vel"], err["att"],
+                err["bias_acc"], err["bias_gyro"])
+            if not near_pi:
+                return err
         return {
             "pos": nav.pos_e - truth.pos_e[index],
             "vel": nav.vel_e - truth.vel_e[index],

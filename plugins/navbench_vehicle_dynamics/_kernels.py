@@ -1,5 +1,6 @@
 """Compiled kernels of the embedded vehicle-dynamics source: its residual (the paper's filter, without a current
-state) and its extra state's F rows (:func:`omega_rows`; the RK4 of ω̂ is the plant's, ``Plant.held_input_rk4``).
+state), its extra state's F rows (:func:`omega_rows`; the RK4 of ω̂ is the plant's, ``Plant.held_input_rk4``) and
+the rotation into the body frame (:func:`to_body`).
 
 :func:`residual` is :meth:`navbench_vehicle_dynamics.VehicleDynamicsAiding.residual`'s numpy formulas written per
 run in scalar code: z, H, R and the cross-covariance M for all runs in one call instead of some forty batched 3x3
@@ -105,3 +106,13 @@ def omega_rows(j_wv, j_wr, mat_eb, rel_e, f_wv, f_watt):
             for j in range(3):
                 f_watt[n, i, j] = (f_wv[n, i, 0] * sr[0][j] + f_wv[n, i, 1] * sr[1][j] + f_wv[n, i, 2] * sr[2][j]
                                    + j_wr[n, i, j])  # fmt: skip
+
+
+@njit(**_JIT)
+def to_body(mat_eb, vec_e, out):
+    """``out = R̂ᵀ v`` (N, 3) for R̂ = mat_eb (N, 3, 3), v = vec_e (N, 3): ``np.einsum("nji,nj->ni", R̂, v)`` in one
+    call (~0.9 µs instead of ~3 at a few runs), with its bits: the 3-term sums in index order, as einsum sums this
+    contraction (``tests/test_vehicle_dynamics_kernel.py`` holds the two equal)."""
+    for n in range(mat_eb.shape[0]):
+        for i in range(3):
+            out[n, i] = mat_eb[n, 0, i] * vec_e[n, 0] + mat_eb[n, 1, i] * vec_e[n, 1] + mat_eb[n, 2, i] * vec_e[n, 2]

@@ -170,6 +170,7 @@ class VehicleDynamicsAiding:
         #: variant always takes the numpy path).
         self._residual_kernel = _compiled("residual") if backend != "numpy" else None
         self._omega_rows_kernel = _compiled("omega_rows") if backend != "numpy" else None
+        self._to_body_kernel = _compiled("to_body") if backend != "numpy" else None
         if backend == "numba" and self._residual_kernel is None:
             raise ConfigError("aiding.vehicle_dynamics.backend = 'numba': numba does not import here; use 'numpy'")
         setup.sensor(actuators, needed_by="aiding vehicle_dynamics (measured f_ctrl)")
@@ -213,6 +214,17 @@ class VehicleDynamicsAiding:
         self._fctrl_held = None  # last good actuator sample per run
         self._fctrl_good = None  # (the actuators' SensorData, its (N, T) good samples): computed on first use
         self._fctrl_fresh = None  # whether this step's actuator sample was good, per run
+        # The extra states' G and PSD blocks (steady, settling) are the same at every step: built once, read-only
+        # (the filter only reads them; read-only tells a reader so, and a plugin that tried to write one would fail).
+        G = {("omega", "vd_omega_model"): np.eye(3)}
+        psd = {"vd_omega_model": np.full(3, self.omega_model_psd)}
+        psd_settling = {"vd_omega_model": np.full(3, self.settle_omega_psd)}
+        if self.estimate_current:
+            G[("current", "current_walk")] = np.eye(2)
+            psd["current_walk"] = psd_settling["current_walk"] = np.full(2, self.current_walk_psd)
+        for block in (*G.values(), *psd.values(), *psd_settling.values()):
+            block.setflags(write=False)
+        self._noise_model = (G, psd, psd_settling)
 
     # -- set-up ------------------------------------------------------------------------------------------------------
     def initial_covariance(self, nav: NavState) -> dict[tuple[str, str], np.ndarray]:
@@ -226,9 +238,15 @@ class VehicleDynamicsAiding:
             cov[("current", "current")] = np.broadcast_to(self.current_var * np.eye(2), (n, 2, 2)).copy()
         return cov
 
-    def _vel_rel_b(self, nav: NavState) -> np.ndarray:
-        """``v̂_r = R̂ᵀ(v̂_e − E ĉ)`` (N, 3): the water-relative body velocity the model sees (v̂_b without current)."""
-        return np.einsum("nji,nj->ni", nav.mat_eb, nav.vel_e - self.current_e)
+    def _vel_rel_b(self, nav: NavState, vel_rel_e: np.ndarray | None = None) -> np.ndarray:
+        """``v̂_r = R̂ᵀ(v̂_e − E ĉ)`` (N, 3): the water-relative body velocity the model sees (v̂_b without current);
+        ``vel_rel_e``: ``v̂_e − E ĉ`` when the caller has it."""
+        rel = nav.vel_e - self.current_e if vel_rel_e is None else vel_rel_e
+        if self._to_body_kernel is not None and nav.mat_eb.dtype == np.float64:
+            out = np.empty(rel.shape)
+            self._to_body_kernel(nav.mat_eb, rel, out)  # einsum's bits, fewer µs
+            return out
+        return np.einsum("nji,nj->ni", nav.mat_eb, rel)
 
     def _fctrl(self, ctx: StepContext) -> np.ndarray:
         """The measured f_ctrl at this step; a missing or non-finite sample holds the run's last good one."""
@@ -238,9 +256,10 @@ class VehicleDynamicsAiding:
             s = max(int(np.searchsorted(data.time_s, ctx.time_s)) - 1, 0)
         fctrl = data.values["fctrl"][:, s]
         if self._fctrl_good is None or self._fctrl_good[0] is not data:  # good samples of the whole series, once
-            self._fctrl_good = (data, data.valid & np.isfinite(data.values["fctrl"]).all(axis=2))
+            good = data.valid & np.isfinite(data.values["fctrl"]).all(axis=2)
+            self._fctrl_good = (data, good, good.all(axis=0).tolist())  # (…, whether every run's is, per sample)
         good = self._fctrl_good[1][:, s]
-        if self._fctrl_held is not None and good.all():  # the common step: every run has a fresh sample
+        if self._fctrl_held is not None and self._fctrl_good[2][s]:  # the common step: every run has a fresh sample
             self._fctrl_held = np.array(fctrl, dtype=float)
         elif self._fctrl_held is None:
             self._fctrl_held = np.where(good[:, None], fctrl, 0.0)
@@ -269,17 +288,14 @@ class VehicleDynamicsAiding:
             f_wv = jac["wv"] @ mat_be
             f_watt = f_wv @ so3.skew(rows_vel_e) + jac["wR"]
         F = {("omega", "omega"): jac["ww"], ("omega", "vel"): f_wv, ("omega", "att"): f_watt}
-        G = {("omega", "vd_omega_model"): np.eye(3)}
-        settling = ctx.time_s < self.settle_s
-        psd = {"vd_omega_model": np.full(3, self.settle_omega_psd if settling else self.omega_model_psd)}
         if self.estimate_current:
             F[("omega", "current")] = -f_wv @ _E_HORIZONTAL
-            G[("current", "current_walk")] = np.eye(2)
-            psd["current_walk"] = np.full(2, self.current_walk_psd)
+        G, psd_steady, psd_settling = self._noise_model
+        psd = psd_settling if ctx.time_s < self.settle_s else psd_steady
         # Linearise at the new a-priori estimate, for this step's residual and next step's F rows.
         vel_r = self._vel_rel_b(ctx.nav)
         self._f_v, _, self._jac = plant_jacobians(self.plant, vel_r, self.omega_b, ctx.nav.mat_eb, fctrl)
-        return ErrorModel(F=F, G=G, psd=psd)
+        return ErrorModel(F=F, G=dict(G), psd=dict(psd))  # (copies: a caller may add to its dicts)
 
     def _rk4(self, omega, vel_vd, vel_b, mat, fctrl, dt):
         """RK4 over one filter step: ω̇ = f_ω(ω, v̂_b, R̂, u) with v̂_b, R̂, u held; the VD velocity integrates f_v too.
@@ -359,9 +375,10 @@ class VehicleDynamicsAiding:
         nav, imu, jac = ctx.nav, ctx.imu, self._jac
         n = nav.n_runs
         z = np.empty((n, 6))
-        H = {name: np.empty((n, 6, 3)) for name in ("vel", "att", "bias_acc", "bias_gyro", "omega")}
+        # The H and M blocks as C-contiguous slices of one array each (one allocation, not seven).
+        H = dict(zip(("vel", "att", "bias_acc", "bias_gyro", "omega"), np.empty((5, n, 6, 3))))
         R = np.empty((n, 6, 6))
-        cross = {"vel": np.empty((n, 3, 6)), "att": np.empty((n, 3, 6))} if self.cross_covariance else {}
+        cross = dict(zip(("vel", "att"), np.empty((2, n, 3, 6)))) if self.cross_covariance else {}
         m_vel, m_att = (cross["vel"], cross["att"]) if cross else (_NO_CROSS, _NO_CROSS)
         model_var = self.settle_accel_var if ctx.time_s < self.settle_s else self.accel_model_var
         f64 = np.ascontiguousarray
@@ -371,14 +388,17 @@ class VehicleDynamicsAiding:
             f64(jac["vv"], float), f64(jac["vR"], float), f64(jac["vw"], float), self.q_acc, self.q_gyro, self.dt,
             model_var, self.cross_covariance, z, H["vel"], H["att"], H["bias_acc"], H["bias_gyro"], H["omega"], R,
             m_vel, m_att)
-        valid = self._fctrl_fresh & np.all(np.isfinite(z), axis=1)
-        return AidingResult(z=np.where(valid[:, None], z, 0.0), H=H, R=R, valid=valid, cross_cov=cross)
+        valid = self._fctrl_fresh & np.isfinite(z).all(axis=1)
+        if not valid.all():  # (z is this call's own array: at the common step it goes on as it is)
+            z = np.where(valid[:, None], z, 0.0)
+        return AidingResult(z=z, H=H, R=R, valid=valid, cross_cov=cross)
 
     def correct(self, dx: dict[str, np.ndarray], ctx: StepContext) -> None:
         self.omega_b = self.omega_b - dx["omega"]
         if self.estimate_current:
             self.current_e = self.current_e - dx["current"] @ _E_HORIZONTAL.T
-        self._point = (self._vel_rel_b(ctx.nav), ctx.nav.mat_eb.copy(), ctx.nav.vel_e - self.current_e)
+        vel_rel_e = ctx.nav.vel_e - self.current_e
+        self._point = (self._vel_rel_b(ctx.nav, vel_rel_e), ctx.nav.mat_eb.copy(), vel_rel_e)
 
     # -- outputs -------------------------------------------------------------------------------------------------------
     def error_against_truth(self, truth: Truth, index: int) -> dict[str, np.ndarray]:
@@ -408,7 +428,7 @@ _NO_CROSS = np.zeros((1, 3, 6))  # the kernel's M arguments when the cross-covar
 
 def _compiled(name: str):
     """The compiled kernel ``name`` of :mod:`navbench_vehicle_dynamics._kernels` (``residual``, ``omega_rows``: the
-    extra state's F rows), or None without numba."""
+    extra state's F rows, ``to_body``), or None without numba."""
     try:
         from navbench_vehicle_dynamics import _kernels
     except ImportError:
