@@ -150,3 +150,29 @@ def test_the_diagnostics_reach_the_filter(propagator):
     assert not b.diverged.any() and np.isfinite(b.arrays["nees"]).all()
     change = np.abs(a.arrays["pos_err"] - b.arrays["pos_err"]).max()
     assert 0.0 < change < 0.1 * np.abs(a.arrays["pos_err"]).max()
+
+
+def test_the_recorded_euler_error_kernel_equals_the_numpy_formulas():
+    """The record's compiled Euler-angle error against ``angle_wrap(euler_from_mat(R̂) − euler_ref)``: uniform
+    attitudes, pitch at ±90° (the clip), references that put the difference across ±π (the wrap), a NaN run; equal
+    to the rounding of atan2/asin (1e-14 rad; bit for bit on the development machine: both call the C library), or
+    2π apart only where a difference lands on the ±π boundary itself."""
+    pytest.importorskip("numba")
+    from scipy.spatial.transform import Rotation
+
+    from navbench.estimation import so3
+    from navbench.simulation._record_kernels import euler_error
+
+    mats = Rotation.random(500, random_state=8).as_matrix()
+    mats[:2] = Rotation.from_euler("ZYX", [[0.3, np.pi / 2, 0.1], [-2.0, -np.pi / 2, 1.0]]).as_matrix()
+    mats[2, 2, 0] = 1.0 + 1e-12  # a pitch sine just outside [−1, 1]: clipped
+    mats[3, 0, 0] = np.nan
+    for ref in (np.zeros(3), np.array([3.1, -3.1, 3.14159]), np.array([-np.pi, np.pi / 2, np.pi])):
+        out = np.empty((len(mats), 3))
+        euler_error(mats, ref, out)
+        want = so3.angle_wrap(so3.euler_from_mat(mats) - ref)
+        np.testing.assert_array_equal(np.isnan(out), np.isnan(want))
+        close = np.abs(out - want) <= 1e-14
+        wrapped = (np.abs(np.abs(out - want) - 2 * np.pi) <= 1e-14) & (np.abs(np.abs(want) - np.pi) <= 1e-14)
+        assert np.all(close | wrapped | np.isnan(want))
+        assert np.all((out[~np.isnan(out)] > -np.pi - 1e-15) & (out[~np.isnan(out)] <= np.pi))

@@ -646,7 +646,7 @@ def _c_array(arr, dtype, ndim: int, shape: tuple[int, ...] | None = None) -> np.
     return np.require(arr, dtype, ("C", "W"))
 
 
-_F64 = np.dtype(np.float64)
+_F64, _BOOL = np.dtype(np.float64), np.dtype(np.bool_)
 _EMPTY_BLOCK, _EMPTY_PSD = np.zeros((0, 0)), np.zeros(0)  # no entries: stand-ins for an empty block tuple
 _EMPTY_SLOT, _EMPTY_SLOT2 = np.zeros((1, 3), np.intp), np.zeros((1, 2), np.intp)
 
@@ -1139,6 +1139,11 @@ class ErrorStateEKF:
     def _own_arrays(self) -> None:
         """The kernels write ``x, diverged`` in place and need them C-contiguous and writable (a caller may have
         rebound one, e.g. ``ekf.x = x.copy()`` of a transposed view): re-own them if not, once."""
+        x, diverged = self.x, self.diverged
+        x_flags, d_flags = x.flags, diverged.flags
+        if (x_flags.c_contiguous and x_flags.writeable and x.dtype is _F64 and d_flags.c_contiguous
+                and d_flags.writeable and diverged.dtype is _BOOL):  # the common call: nothing to do, ~0.5 µs
+            return
         for name, dtype in (("x", np.float64), ("diverged", np.bool_)):
             arr = getattr(self, name)
             if not (arr.flags.c_contiguous and arr.flags.writeable and arr.dtype == dtype):

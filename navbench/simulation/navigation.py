@@ -305,6 +305,7 @@ class NavigationSystem:
 
     def run(self) -> BatchResult:
         n, layout, truth = self.streams.n_runs, self.layout, self.truth
+        euler_error = _euler_error_function()
         n_out = self.n_steps // self.record_every + 1
         time_out = np.arange(n_out) * self.record_every * self.dt
         arrays = {
@@ -332,7 +333,7 @@ class NavigationSystem:
             arrays["pos_err"][:, j] = err["pos"]
             arrays["vel_err"][:, j] = err["vel"]
             arrays["att_err"][:, j] = err["att"]
-            arrays["euler_err"][:, j] = so3.angle_wrap(so3.euler_from_mat(self.nav.mat_eb) - truth_euler[j])
+            arrays["euler_err"][:, j] = euler_error(self.nav.mat_eb, truth_euler[j])
             diag = np.sqrt(np.clip(self.estimator.variances(), 0.0, None))
             arrays["pos_sd"][:, j] = diag[:, 0:3]
             arrays["vel_sd"][:, j] = diag[:, 3:6]
@@ -375,7 +376,8 @@ class NavigationSystem:
                 if result is None:
                     continue
                 stats = self.estimator.update(result)
-                gated[src.name] += stats.gated
+                if stats.gated.any():  # (cheaper than the int += bool it saves at the common step)
+                    gated[src.name] += stats.gated
                 if j >= 0:
                     nis[src.name][:, j] = stats.nis
                     nis_dof[src.name][:, j] = np.where(stats.applied, result.z.shape[1], 0)
@@ -406,6 +408,24 @@ class NavigationSystem:
                    "outages_s": json.dumps({sid: [list(w) for w in data.outages_s]
                                             for sid, data in self.sensors.items() if data.outages_s})},
         )
+
+
+def _euler_error_function():
+    """``f(mat_eb (N, 3, 3), euler_ref (3,)) -> (N, 3)``: the Euler angles' error wrapped to (−π, π], by the compiled
+    kernel (:mod:`navbench.simulation._record_kernels`, the same formulas in one call) or, without numba, numpy's
+    :func:`~navbench.estimation.so3.euler_from_mat` and :func:`~navbench.estimation.so3.angle_wrap` (the reference;
+    they agree to the rounding of atan2 and asin, below the float32 the errors are recorded in)."""
+    try:
+        from navbench.simulation._record_kernels import euler_error as kernel
+    except ImportError:
+        return lambda mat_eb, euler_ref: so3.angle_wrap(so3.euler_from_mat(mat_eb) - euler_ref)
+
+    def euler_error(mat_eb: np.ndarray, euler_ref: np.ndarray) -> np.ndarray:
+        out = np.empty((mat_eb.shape[0], 3))
+        kernel(mat_eb, euler_ref, out)
+        return out
+
+    return euler_error
 
 
 __all__ = ["BatchResult", "NavigationSystem", "build_estimator", "check_composes", "compose", "error_layout",

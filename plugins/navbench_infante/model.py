@@ -293,6 +293,11 @@ _KERNEL_TAILS = ((3,), (3,), (3, 3), (5,))  # trailing shapes of vel_b, omega_b,
 _F64 = np.dtype(np.float64)
 
 
+def _plain(x, shape: tuple[int, ...]) -> bool:
+    """Whether ``x`` is a C-contiguous float64 ndarray of ``shape`` (what the kernels take as it is)."""
+    return type(x) is np.ndarray and x.dtype is _F64 and x.shape == shape and x.flags.c_contiguous
+
+
 def _kernels():
     """:mod:`._kernels`, imported on first use (numba's import costs ~0.3 s), or None without numba."""
     if not _KERNELS:
@@ -565,8 +570,8 @@ class InfanteDynamics:
         kernels, tables = _KERNELS[0], self._tables()
         n_cols = kernels.N_COLS[order]
         n = vel_b.shape[0] if type(vel_b) is np.ndarray and vel_b.ndim == 2 else -1
-        if n >= 0 and all(type(x) is np.ndarray and x.dtype is _F64 and x.shape == (n, *tail) and x.flags.c_contiguous
-                          for x, tail in zip((vel_b, omega_b, mat_eb, fctrl), _KERNEL_TAILS)):
+        if (n >= 0 and _plain(vel_b, (n, 3)) and _plain(omega_b, (n, 3)) and _plain(mat_eb, (n, 3, 3))
+                and _plain(fctrl, (n, 5))):
             # The common call (one point per run, (N, ·) each): the general path below with its shapes known.
             out = np.empty((1, n, 6, n_cols))
             kernels.run(tables, order, apply_minv, vel_b.reshape(1, n, 3), omega_b.reshape(1, n, 3),
