@@ -4,6 +4,7 @@ Run::
 
     .venv/bin/python benchmarks/bench_cost.py                       # unaided and vd-l1, N = 1, 10, 50, 150, 20 s
     .venv/bin/python benchmarks/bench_cost.py --split               # + where the time of a step goes, at N = 150
+    .venv/bin/python benchmarks/bench_cost.py --phases              # + a and b of each component of the step
     .venv/bin/python benchmarks/bench_cost.py --against /tmp/old    # A/B against another checkout of the repository
     .venv/bin/python benchmarks/bench_cost.py --matrix              # + the full paper matrix once (3-5 min)
 
@@ -30,6 +31,12 @@ grouped by component: INS (the propagator's ``propagate``, ``error_model``, ``co
 ``run`` itself count (the profile's caller edges), the functions found by their code objects, not by line numbers.
 Printed as % of the profiled step and µs per run-step: as profiled, and that share of the unprofiled cost at the
 same N (cProfile inflates Python-call-heavy parts, so the shares are indicative).
+
+``--phases``: where ``a`` and ``b`` go. At every N, timers around each component's calls in the loop (the same
+components as ``--split``: INS, estimator, each source; ``rest`` is the loop itself and the recording), the run
+with the least total of ``--repeats``, and a line ``a + b·N`` fitted to each component. Wall-clock timers
+(``perf_counter``) inside the loop, not cProfile: a component's share is measured in place, at the cost of ~0.1 µs
+per timed call; the total is ~5 % above the untimed step.
 
 ``--against DIR [DIR ...]``: the same measurement for other checkouts of the repository (e.g. ``git worktree add
 /tmp/old <commit>``, or a clone). Every tree, this one included, is measured in its own worker process
@@ -298,6 +305,48 @@ class Bench:
                 "rows": [[group, label, seconds[(group, label)], (group, label) in found] for group, label in rows]}
 
 
+    def phases(self, strategy_id: str, n_runs: int, repeats: int) -> dict:
+        """µs per step of each component of the loop at ``n_runs`` runs, by timers around its calls (the run with
+        the least total of ``repeats``): the INS's ``propagate``, ``error_model`` and ``correct``, the estimator's
+        ``predict``, ``update`` and ``reset``, each source's ``residual`` (and a stateful one's ``propagate`` and
+        ``correct``); ``rest``: the loop itself and the recording."""
+        best = None
+        for _ in range(repeats):
+            system = self.system(strategy_id, n_runs)
+            spent: dict[str, float] = {}
+
+            def timed(obj, name: str, label: str, spent: dict = spent) -> None:
+                fn = getattr(obj, name)
+
+                def wrapper(*args, **kwargs):
+                    t0 = time.perf_counter()
+                    try:
+                        return fn(*args, **kwargs)
+                    finally:
+                        spent[label] = spent.get(label, 0.0) + time.perf_counter() - t0
+                setattr(obj, name, wrapper)  # an instance attribute: what the loop's obj.<name>(...) calls
+
+            estimator = getattr(system, "estimator", None) or system.ekf
+            for name in ("propagate", "error_model", "correct"):
+                timed(system.propagator, name, f"INS {name}")
+            for name in ("predict", "update", "reset"):
+                timed(estimator, name, f"estimator {name}")
+            stateful = {id(src) for src in system.stateful}
+            for src in system.sources:
+                for name in ("residual", "propagate", "correct") if id(src) in stateful else ("residual",):
+                    timed(src, name, f"{src.name} {name}")
+            gc.collect()
+            t0 = time.perf_counter()
+            system.run()
+            total = time.perf_counter() - t0
+            if best is None or total < best[0]:
+                best = (total, dict(spent), system.n_steps)
+        total, spent, n_steps = best
+        rows = {label: 1e6 * seconds / n_steps for label, seconds in spent.items()}
+        rows["rest (loop, recording)"] = 1e6 * total / n_steps - sum(rows.values())
+        return {"total_us": 1e6 * total / n_steps, "rows": rows}
+
+
 def _only_pythonpath() -> None:
     """Drop the editable install's import hooks (.venv's ``__editable__`` finders): they map ``navbench.*`` to the
     installed checkout, so a module an older tree lacks (``navbench.simulation``) would silently come from there.
@@ -318,7 +367,8 @@ def worker_main(args) -> int:
     bench = Bench(args.scenario, args.duration, args.seed)
     handlers = {"hello": lambda _c: bench.hello(), "warm": lambda c: bench.warm(c["strategy"], c["n"]),
                 "time": lambda c: bench.time_run(c["strategy"], c["n"]),
-                "split": lambda c: bench.split(c["strategy"], c["n"])}
+                "split": lambda c: bench.split(c["strategy"], c["n"]),
+                "phases": lambda c: bench.phases(c["strategy"], c["n"], c["repeats"])}
     for line in sys.stdin:
         command = json.loads(line)
         if command["cmd"] == "quit":
@@ -531,6 +581,18 @@ def print_split(worker: Worker, strategy: str, result: dict, unprofiled_step_s: 
     row("total (run)", total)
 
 
+def print_phases(worker: Worker, strategy: str, runs, results: dict) -> None:
+    """The per-component table of ``--phases``: µs per step at each N and the fit ``a + b·N`` of each."""
+    print(f"\n### phases, {strategy} on {worker.label}: µs per filter step by component (timers in the loop, least "
+          f"total of the repeats), and each one's fit a + b·N")
+    labels = sorted(results[runs[0]]["rows"], key=lambda k: -results[runs[0]]["rows"][k])
+    print(f"  {'component':34s}" + "".join(f"{f'N={n}':>9s}" for n in runs) + f"{'a µs':>9s}{'b µs':>8s}")
+    for label in ["total", *labels]:
+        ys = [results[n]["total_us"] if label == "total" else results[n]["rows"].get(label, 0.0) for n in runs]
+        a, b, _ = fit_line([float(n) for n in runs], ys)
+        print(f"  {label:34s}" + "".join(f"{y:9.1f}" for y in ys) + f"{a:9.1f}{b:8.2f}")
+
+
 def run_matrix(args) -> None:
     tmp = Path(tempfile.mkdtemp(prefix="bench-cost-matrix-"))
     argv = ["matrix", "morgado2014", "--out", str(tmp / "store"), "--quiet", "--no-resume"]
@@ -571,6 +633,8 @@ def main(argv=None) -> int:
                         help="a named scenario or a scenario file (default: morgado2014)")
     parser.add_argument("--split", action="store_true", help="cProfile split of one run() by component")
     parser.add_argument("--split-runs", type=int, default=150, help="N of the --split profile (default 150)")
+    parser.add_argument("--phases", action="store_true",
+                        help="+ µs per step of each loop component at every N, and each one's a and b")
     parser.add_argument("--against", nargs="+", type=Path, default=[], metavar="DIR",
                         help="other checkouts of the repository to compare with (A/B, interleaved)")
     parser.add_argument("--matrix", action="store_true", help="also run navbench matrix morgado2014 once")
@@ -618,6 +682,11 @@ def main(argv=None) -> int:
                     result = w.ask("split", strategy=strategy, n=args.split_runs)
                     ref = times.get((strategy, w.label, args.split_runs))
                     print_split(w, strategy, result, min(ref) if ref else None)
+        if args.phases:
+            for strategy in args.strategies:
+                for w in workers:
+                    results = {n: w.ask("phases", strategy=strategy, n=n, repeats=args.repeats) for n in runs}
+                    print_phases(w, strategy, runs, results)
     finally:
         for w in workers:
             w.close()
