@@ -309,7 +309,19 @@ class Bench:
         """µs per step of each component of the loop at ``n_runs`` runs, by timers around its calls (the run with
         the least total of ``repeats``): the INS's ``propagate``, ``error_model`` and ``correct``, the estimator's
         ``predict``, ``update`` and ``reset``, each source's ``residual`` (and a stateful one's ``propagate`` and
-        ``correct``); ``rest``: the loop itself and the recording."""
+        ``correct``); ``rest``: the loop itself and the recording. Rows ``within: …`` time compiled kernels inside
+        those calls (the EKF's predict and update kernels, the INFANTE plant's evaluation and RK4), where the tree
+        has them: not part of ``rest``'s sum."""
+        kernels = []  # (module, function name, label) of the compiled kernels timed inside the components
+        for module_name, names in (("navbench.estimation._ekf_kernels", (("predict", "EKF predict kernel"),
+                                                                          ("update", "EKF update kernel"))),
+                                   ("navbench_infante._kernels", (("run", "plant evaluation kernel"),
+                                                                  ("run_held_input_rk4", "plant RK4 kernel")))):
+            try:
+                module = importlib.import_module(module_name)
+            except ImportError:
+                continue
+            kernels += [(module, name, f"within: {label}") for name, label in names if hasattr(module, name)]
         best = None
         for _ in range(repeats):
             system = self.system(strategy_id, n_runs)
@@ -335,15 +347,23 @@ class Bench:
             for src in system.sources:
                 for name in ("residual", "propagate", "correct") if id(src) in stateful else ("residual",):
                     timed(src, name, f"{src.name} {name}")
+            originals = [(module, name, getattr(module, name)) for module, name, _ in kernels]
+            for module, name, label in kernels:
+                timed(module, name, label)
             gc.collect()
             t0 = time.perf_counter()
-            system.run()
+            try:
+                system.run()
+            finally:
+                for module, name, fn in originals:
+                    setattr(module, name, fn)
             total = time.perf_counter() - t0
             if best is None or total < best[0]:
                 best = (total, dict(spent), system.n_steps)
         total, spent, n_steps = best
         rows = {label: 1e6 * seconds / n_steps for label, seconds in spent.items()}
-        rows["rest (loop, recording)"] = 1e6 * total / n_steps - sum(rows.values())
+        rows["rest (loop, recording)"] = 1e6 * total / n_steps - sum(v for k, v in rows.items()
+                                                                     if not k.startswith("within:"))
         return {"total_us": 1e6 * total / n_steps, "rows": rows}
 
 
@@ -585,7 +605,7 @@ def print_phases(worker: Worker, strategy: str, runs, results: dict) -> None:
     """The per-component table of ``--phases``: µs per step at each N and the fit ``a + b·N`` of each."""
     print(f"\n### phases, {strategy} on {worker.label}: µs per filter step by component (timers in the loop, least "
           f"total of the repeats), and each one's fit a + b·N")
-    labels = sorted(results[runs[0]]["rows"], key=lambda k: -results[runs[0]]["rows"][k])
+    labels = sorted(results[runs[0]]["rows"], key=lambda k: (k.startswith("within:"), -results[runs[0]]["rows"][k]))
     print(f"  {'component':34s}" + "".join(f"{f'N={n}':>9s}" for n in runs) + f"{'a µs':>9s}{'b µs':>8s}")
     for label in ["total", *labels]:
         ys = [results[n]["total_us"] if label == "total" else results[n]["rows"].get(label, 0.0) for n in runs]
