@@ -127,7 +127,8 @@ class SampledAidingSource(ABC):
         if s is None:
             return None
         valid = data.valid[:, s]
-        if self.none_when_all_invalid and not valid.any():
+        # (count_nonzero, not .any()/.all(): a third of their µs on a few runs, at every step of every source)
+        if self.none_when_all_invalid and not np.count_nonzero(valid):
             return None
         sample = {key: values[:, s] for key, values in data.values.items()}
         z, H, R, *rest = self.measurement(ctx, sample)
@@ -143,8 +144,9 @@ class SampledAidingSource(ABC):
         for blocks in (H, cross_cov):
             for block, arr in blocks.items():
                 blocks[block], valid = self._checked(arr, n, valid)
-        all_valid = bool(valid.all())
-        if self.none_when_all_invalid and not all_valid and not valid.any():
+        n_valid = np.count_nonzero(valid)
+        all_valid = n_valid == n
+        if self.none_when_all_invalid and not n_valid:
             return None
         measure = self._measure_function(ctx, sample) if not self.extra_states else None
         if all_valid:  # the common step: nothing to mask, the measurement's arrays go on as they are

@@ -334,7 +334,7 @@ class NavigationSystem:
             arrays["vel_err"][:, j] = err["vel"]
             arrays["att_err"][:, j] = err["att"]
             arrays["euler_err"][:, j] = euler_error(self.nav.mat_eb, truth_euler[j])
-            diag = np.sqrt(np.clip(self.estimator.variances(), 0.0, None))
+            diag = np.sqrt(np.maximum(self.estimator.variances(), 0.0))  # (clip's bits, a third of its µs)
             arrays["pos_sd"][:, j] = diag[:, 0:3]
             arrays["vel_sd"][:, j] = diag[:, 3:6]
             arrays["att_sd"][:, j] = diag[:, 6:9]
@@ -376,7 +376,9 @@ class NavigationSystem:
                 if result is None:
                     continue
                 stats = self.estimator.update(result)
-                if stats.gated.any():  # (cheaper than the int += bool it saves at the common step)
+                # count_nonzero, not .any(): a third of its µs on a few runs, where a step is ~300 numpy calls of
+                # ~1 µs (also below and in the sources' valid tests); cheaper than the int += bool it saves.
+                if np.count_nonzero(stats.gated):
                     gated[src.name] += stats.gated
                 if j >= 0:
                     nis[src.name][:, j] = stats.nis
@@ -385,7 +387,7 @@ class NavigationSystem:
             self.propagator.correct(self.nav, dx)
             for src in self.stateful:
                 src.correct({b: dx[b] for b, _ in src.extra_states}, ctx)
-            if self.estimator.diverged.any():  # (one test at the common step, where no run has diverged)
+            if np.count_nonzero(self.estimator.diverged):  # (one test at the common step: no run has diverged)
                 newly = self.estimator.diverged & np.isnan(diverged_at)
                 diverged_at[newly] = k * self.dt
             if j >= 0:

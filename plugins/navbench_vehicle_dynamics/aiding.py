@@ -389,7 +389,7 @@ class VehicleDynamicsAiding:
             model_var, self.cross_covariance, z, H["vel"], H["att"], H["bias_acc"], H["bias_gyro"], H["omega"], R,
             m_vel, m_att)
         valid = self._fctrl_fresh & np.isfinite(z).all(axis=1)
-        if not valid.all():  # (z is this call's own array: at the common step it goes on as it is)
+        if np.count_nonzero(valid) != n:  # (z is this call's own array: at the common step it goes on as it is)
             z = np.where(valid[:, None], z, 0.0)
         return AidingResult(z=z, H=H, R=R, valid=valid, cross_cov=cross)
 
