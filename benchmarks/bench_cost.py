@@ -36,7 +36,9 @@ same N (cProfile inflates Python-call-heavy parts, so the shares are indicative)
 components as ``--split``: INS, estimator, each source; ``rest`` is the loop itself and the recording), the run
 with the least total of ``--repeats``, and a line ``a + b·N`` fitted to each component. Wall-clock timers
 (``perf_counter``) inside the loop, not cProfile: a component's share is measured in place, at the cost of ~0.1 µs
-per timed call; the total is ~5 % above the untimed step.
+per timed call; the total is ~5 % above the untimed step. Rows ``within: …`` are parts of those components, not
+added to ``rest``: the EKF's predict and update kernels, the Python that packs their arguments (its packing kernels
+included, and timed apart too), the INFANTE plant's kernels.
 
 ``--against DIR [DIR ...]``: the same measurement for other checkouts of the repository (e.g. ``git worktree add
 /tmp/old <commit>``, or a clone). Every tree, this one included, is measured in its own worker process
@@ -309,12 +311,15 @@ class Bench:
         """µs per step of each component of the loop at ``n_runs`` runs, by timers around its calls (the run with
         the least total of ``repeats``): the INS's ``propagate``, ``error_model`` and ``correct``, the estimator's
         ``predict``, ``update`` and ``reset``, each source's ``residual`` (and a stateful one's ``propagate`` and
-        ``correct``); ``rest``: the loop itself and the recording. Rows ``within: …`` time compiled kernels inside
-        those calls (the EKF's predict and update kernels, the INFANTE plant's evaluation and RK4), where the tree
-        has them: not part of ``rest``'s sum."""
+        ``correct``); ``rest``: the loop itself and the recording. Rows ``within: …`` time parts of those calls
+        (the EKF's predict and update kernels, the Python that packs their arguments and the packing kernels
+        inside it; the INFANTE plant's evaluation and RK4 kernels), where the tree has them: not part of ``rest``'s
+        sum."""
         kernels = []  # (module, function name, label) of the compiled kernels timed inside the components
         for module_name, names in (("navbench.estimation._ekf_kernels", (("predict", "EKF predict kernel"),
-                                                                          ("update", "EKF update kernel"))),
+                                                                          ("update", "EKF update kernel"),
+                                                                          ("pack_model", "EKF predict pack kernel"),
+                                                                          ("pack_result", "EKF update pack kernel"))),
                                    ("navbench_infante._kernels", (("run", "plant evaluation kernel"),
                                                                   ("run_held_input_rk4", "plant RK4 kernel")))):
             try:
@@ -343,6 +348,9 @@ class Bench:
                 timed(system.propagator, name, f"INS {name}")
             for name in ("predict", "update", "reset"):
                 timed(estimator, name, f"estimator {name}")
+            for name, label in (("_predict_args", "EKF predict packing"), ("_update_args", "EKF update packing")):
+                if hasattr(estimator, name):  # the numba backend's Python side: the arguments of its kernels
+                    timed(estimator, name, f"within: {label}")
             stateful = {id(src) for src in system.stateful}
             for src in system.sources:
                 for name in ("residual", "propagate", "correct") if id(src) in stateful else ("residual",):
