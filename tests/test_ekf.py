@@ -754,8 +754,9 @@ def test_numba_backend_rejects_wrongly_shaped_aiding_blocks():
 @needs_numba
 def test_numba_broadcast_blocks_match_their_copies():
     """A block broadcast over the runs (stride 0: how the USBL and magnetometer sources hand over R, and some H) is
-    packed from one copy. Oracle: the same values materialised per run; the packed numbers are the same, so x, P
-    and the statistics must agree bit for bit. A broadcast of the wrong run count is still refused."""
+    packed as it is (the packer reads the one copy for every run), or from one copy by the plan's conversion
+    (``_f64``). Oracle: the same values materialised per run; the packed numbers are the same, so x, P and the
+    statistics must agree bit for bit. A broadcast of the wrong run count is still refused."""
     n_runs = 37  # two groups of lanes, the second short (pad lanes)
     model, res = ins_model(n_runs), aiding_result(n_runs, 9, seed=3)
 
@@ -779,11 +780,67 @@ def test_numba_broadcast_blocks_match_their_copies():
     for got, want in zip(*out):
         for a, b in zip(got, want):
             assert np.array_equal(a, b)
-    assert ekf_module._f64(spread(res.R, False), n_runs).shape == (9, 9)  # the broadcast did take the one-copy path
+    assert ekf_module._f64(spread(res.R, False), n_runs).shape == (9, 9)  # the conversion's one-copy path
     wrong = AidingResult(z=res.z, H=res.H, R=np.broadcast_to(res.R[0], (n_runs + 1, 9, 9)), valid=res.valid,
                          cross_cov=res.cross_cov)
     with pytest.raises(ValueError, match="shape"):
         ekf.update(wrong)
+
+
+@needs_numba
+def test_numba_blocks_of_any_dtype_and_layout_are_packed_as_they_come():
+    """The packers take the blocks as they come (numba types them; ``_f64``'s docstring): float32, a strided view,
+    an F-ordered copy, read-only arrays. Oracle: the same values as C-contiguous float64 arrays (the float32 ones
+    rounded to float32 first), so x, P and the statistics must agree bit for bit, without the plan falling back to
+    converting. A block numba cannot take (a nested list, a PSD as a list) makes that plan convert every block from
+    then on, with the same numbers."""
+    n_runs = 37
+    model, res = ins_model(n_runs), aiding_result(n_runs, 9, seed=4)
+    as32 = {"F": ("omega", "att"), "H": "att"}  # the blocks handed over as float32
+    model.F[as32["F"]] = model.F[as32["F"]].astype(np.float32).astype(float)
+    res.H[as32["H"]] = res.H[as32["H"]].astype(np.float32).astype(float)
+
+    def strided(a):  # the same values, not contiguous
+        out = np.concatenate([a, a], axis=-1)[..., : a.shape[-1]]
+        assert not out.flags.c_contiguous
+        return out
+
+    def read_only(a):
+        a = a.copy()
+        a.setflags(write=False)
+        return a
+
+    def nested(a):
+        return a.tolist()
+
+    def variant(how):
+        F, G, psd = dict(model.F), dict(model.G), dict(model.psd)
+        H, M, R = dict(res.H), dict(res.cross_cov), res.R
+        if how == "as they come":
+            F[as32["F"]], F["omega", "vel"] = F[as32["F"]].astype(np.float32), strided(F["omega", "vel"])
+            F["omega", "omega"] = np.asfortranarray(F["omega", "omega"])
+            G["omega", "gyro"] = read_only(G["omega", "gyro"])
+            H[as32["H"]], M["vel"], R = H[as32["H"]].astype(np.float32), strided(M["vel"]), read_only(R)
+        elif how == "untypable":
+            psd["acc"], H["vel"] = nested(psd["acc"]), nested(H["vel"])
+        return ErrorModel(F, G, psd), AidingResult(z=res.z, H=H, R=R, valid=res.valid, cross_cov=M)
+
+    out = {}
+    for how in ("C float64", "as they come", "untypable"):
+        mdl, result = variant(how)
+        ekf = ErrorStateEKF(LAYOUT18, ins_P0(n_runs), backend="numba")
+        hist = []
+        for _ in range(3):
+            ekf.predict(mdl, DT)
+            stats = ekf.update(result)
+            hist.append((np.concatenate(list(ekf.reset().values()), axis=1), ekf.P.copy(), stats.nis, stats.S))
+        plans = (*ekf._predict_plans.values(), *ekf._update_plans.values())
+        assert [plan._convert for plan in plans] == [how == "untypable"] * 2, how
+        out[how] = hist
+    for how in ("as they come", "untypable"):
+        for got, want in zip(out[how], out["C float64"]):
+            for a, b in zip(got, want):
+                assert np.array_equal(a, b), how
 
 
 def test_nees_against_the_explicit_inverse(backend):

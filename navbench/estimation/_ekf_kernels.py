@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import numpy as np
 from numba import literal_unroll, njit
+from numba.core.errors import NumbaError  # noqa: F401 - what the packers raise for a block they cannot take (ekf.py)
 
 _JIT = {"cache": True, "nogil": True}
 

@@ -538,10 +538,10 @@ class _UpdatePlan:
         hg = self.h & self.g
         self.hg_in_h, self.hg_in_g = hg.positions_in(self.h), hg.positions_in(self.g)
         self.ws = _Workspace()
-        # For the numba packer: the block names in order, and (start, size) of each within h, g.
-        self._h_keys, self._g_keys = tuple(H_keys), tuple(M_keys)
+        # For the numba packer: (start, size) of each block within h, g, in the order of H_keys, M_keys.
         self._arena = arena  # numba backend: the packs and the kernel's scratch, views cached per (shape, generation)
         self._kernel_buffers: dict[tuple, tuple] = {}
+        self._convert = False  # True once the packer refused a block as it came: convert them all from then on
         self._h_pack, self._g_pack = (np.array([(sl.start, sl.stop - sl.start) for _, sl in slots], np.intp)
                                       .reshape(-1, 2) for slots in (self.h_slots, self.g_slots))  # fmt: skip
 
@@ -593,14 +593,22 @@ class _UpdatePlan:
             shapes = [(n_groups, m, lanes), (n_groups, m, nh, lanes), (n_groups, m, m, lanes),
                       (n_groups, ng, m, lanes), (m, m, lanes), (n, m, lanes)]  # fmt: skip
             views = self._arena.views(shapes)
-            buffers = self._kernel_buffers[P_g.shape, m, self._arena.generation] = (*views[:4], views[4:])
-        z_g, H_g, R_g, M_g, scratch = buffers
-        # An empty tuple cannot be iterated in numba: no cross-covariance packs one empty (0, m) block.
-        H, M = result.H, result.cross_cov
-        H_blocks = tuple([_f64(H[name], n_runs) for name in self._h_keys])
-        M_blocks = tuple([_f64(M[name], n_runs) for name in self._g_keys]) or (np.zeros((0, m)),)
-        _kernels().pack_result(z, z_g, H_g, self._h_pack, H_blocks, M_g, self._g_pack if self.g.size else _EMPTY_SLOT2,
-                               M_blocks, _f64(result.R, n_runs), R_g)  # fmt: skip
+            # (An empty tuple cannot be iterated in numba: no cross-covariance packs one empty (0, m) block.)
+            buffers = self._kernel_buffers[P_g.shape, m, self._arena.generation] = (*views[:4], views[4:],
+                                                                                    (np.zeros((0, m)),))
+        z_g, H_g, R_g, M_g, scratch, no_cross = buffers
+        # The blocks as they come, in the dicts' order (the plan's: it is keyed by their key tuples); see _f64.
+        H_blocks, M_blocks, R = tuple(result.H.values()), tuple(result.cross_cov.values()) or no_cross, result.R
+        if self._convert:
+            H_blocks, M_blocks, R = _f64_blocks(H_blocks, n_runs), _f64_blocks(M_blocks, n_runs), _f64(R, n_runs)
+        try:
+            _kernels().pack_result(z, z_g, H_g, self._h_pack, H_blocks, M_g,
+                                   self._g_pack if self.g.size else _EMPTY_SLOT2, M_blocks, R, R_g)
+        except _kernels().NumbaError:
+            if self._convert:
+                raise
+            self._convert = True
+            return self.kernel_args(x, P_g, diverged, result)
         nu, S, nis = np.empty((n_runs, m)), np.empty((n_runs, m, m)), np.empty(n_runs)
         applied, gated = np.empty(n_runs, bool), np.empty(n_runs, bool)
         args = (x, P_g, diverged, valid, z_g, H_g, self.h.idx, R_g, M_g, self.g.idx, self.hg_in_h.idx,
@@ -654,7 +662,13 @@ _EMPTY_SLOT, _EMPTY_SLOT2 = np.zeros((1, 3), np.intp), np.zeros((1, 2), np.intp)
 def _f64(arr, n_runs: int = -1) -> np.ndarray:
     """``arr`` as a C-contiguous float64 array (itself when it is one): few compiled packer signatures. A block of
     ``n_runs`` broadcast over the runs (``np.broadcast_to(R, (N, m, m))``, stride 0 on the run axis) is handed over
-    unbatched, ``(r, c)``: the packers then fill the lanes from one copy instead of copying N."""
+    unbatched, ``(r, c)``: the packers then fill the lanes from one copy instead of copying N.
+
+    The packers (``pack_model``, ``pack_result``) first get the error-model and aiding blocks as they
+    come. numba's dispatcher types them in C (a few ns a block, where this function's checks cost ~0.2 µs, 20-30
+    blocks a step); an array of another dtype or layout (a view, a broadcast or read-only one) compiles its own
+    packer once (~3 s, then cached on disk) and packs the same values. Only a block that numba cannot take (not an
+    array, say) makes the plan convert every block by this function from then on."""
     if type(arr) is np.ndarray and arr.dtype is _F64 and arr.flags.c_contiguous:  # `is`: 2x faster than ==
         return arr
     if type(arr) is np.ndarray and arr.ndim == 3 and arr.strides[0] == 0 and arr.shape[0] == n_runs:
@@ -662,6 +676,11 @@ def _f64(arr, n_runs: int = -1) -> np.ndarray:
         if arr.dtype is _F64 and arr.flags.c_contiguous:
             return arr
     return np.array(arr, float)
+
+
+def _f64_blocks(blocks: tuple, n_runs: int) -> tuple[np.ndarray, ...]:
+    """:func:`_f64` of every block."""
+    return tuple([_f64(b, n_runs) for b in blocks])
 
 
 def _csr(pattern: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -747,6 +766,10 @@ class _KernelPredictPlan:
         self._shared_noise = tuple((name, owner[2][name], tuple(i for i, keys in enumerate(structure)
                                                                  if name in keys[2] and i != owner[2][name]))
                                    for name in owner[2] if sum(name in keys[2] for keys in structure) > 1)
+        # No noise named twice: the packs' order is the models' blocks one model after the other (merge_models's
+        # order; the models' own key order is the structure's, which keys the plan), read by ``.values()``.
+        self._in_model_order = not self._shared_noise
+        self._convert = False  # True once the packer refused a block as it came: convert them all from then on
         # Element-level patterns and the compact (CSR-ordered) storage of every sparse matrix the kernel forms.
         a = np.zeros((n, n), bool)
         a[self.f_row, self.f_col] = True
@@ -827,17 +850,30 @@ class _KernelPredictPlan:
             for i in others:
                 if models[i].psd[name] is not known and not np.array_equal(known, models[i].psd[name]):
                     raise ValueError(f"noise {name!r} is given two different PSDs by the merged error models")
-        # An empty tuple cannot be iterated in numba: a model without F (G, psd) blocks packs one empty block.
+        # The blocks as they come (see _f64); an empty tuple cannot be iterated in numba: a model without F
+        # (G, psd) blocks packs one empty block.
         (f_src, f_slots, f_empty), (g_src, g_slots, g_empty), (psd_src, psd_slots, psd_empty) = self._pack_plan
-        f_blocks = tuple([_f64(models[i].F[k], n_runs) for i, k in f_src]) or (f_empty,)
-        g_blocks = tuple([_f64(models[i].G[k], n_runs) for i, k in g_src]) or (g_empty,)
-        psd_blocks = tuple([_f64(models[i].psd[k], n_runs) for i, k in psd_src]) or (psd_empty,)
+        if self._in_model_order:
+            f_blocks = tuple([v for m in models for v in m.F.values()]) or (f_empty,)
+            g_blocks = tuple([v for m in models for v in m.G.values()]) or (g_empty,)
+            psd_blocks = tuple([v for m in models for v in m.psd.values()]) or (psd_empty,)
+        else:
+            f_blocks = tuple([models[i].F[k] for i, k in f_src]) or (f_empty,)
+            g_blocks = tuple([models[i].G[k] for i, k in g_src]) or (g_empty,)
+            psd_blocks = tuple([models[i].psd[k] for i, k in psd_src]) or (psd_empty,)
+        if self._convert:
+            f_blocks, g_blocks, psd_blocks = (_f64_blocks(b, n_runs) for b in (f_blocks, g_blocks, psd_blocks))
         try:
             _kernels().pack_model(n_runs, f_pack, f_slots, f_blocks, g_pack, g_slots, g_blocks, psd_pack, psd_slots,
                                   psd_blocks)  # fmt: skip
         except ValueError:
             self._raise_shape(merge_models(models), len(x))
             raise
+        except _kernels().NumbaError:
+            if self._convert:
+                raise
+            self._convert = True
+            return self.kernel_args(x, P_g, diverged, models, dt)
         psi_ptr, psi_idx, qt_ij, b_map, c_off = self.patterns
         return (x, P_g, diverged, f_pack, self.f_pos, g_pack, self.g_pos, self.g_col, psd_pack, *self.progs,
                 psi_ptr, psi_idx, qt_ij, b_map, c_off, float(dt), NEG_VAR_TOL, *scratch)  # fmt: skip
