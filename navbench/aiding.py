@@ -59,7 +59,12 @@ def _run_axis(a: Any, n: int) -> np.ndarray:
 
 
 def _finite_runs(a: np.ndarray) -> np.ndarray:
-    """(N,) bool: the runs whose ``(N, ...)`` entries are all finite."""
+    """(N,) bool (a new array): the runs whose ``(N, ...)`` entries are all finite. An array that is all finite
+    (the common step) is told by its sum, one reduction: a NaN or inf entry makes the sum non-finite, and a sum that
+    overflows (numpy then warns) takes the per-run test (1.6 µs against 2.9 on a few runs, as often as a source has
+    a sample)."""
+    if math.isfinite(a.sum()):
+        return np.ones(a.shape[0], bool)
     return np.isfinite(a).reshape(a.shape[0], -1).all(axis=1)
 
 
@@ -138,7 +143,7 @@ class SampledAidingSource(ABC):
                              f"n_rows = {self.n_rows}")
         cross_cov = rest[0] if rest else {}
         # Finiteness per run; an array shared by every run (no run axis) is checked once, before it is broadcast.
-        valid = valid & np.isfinite(z).all(axis=1)  # (z is (N, m): checked above)
+        valid = valid.copy() if math.isfinite(z.sum()) else valid & _finite_runs(z)  # (see _finite_runs)
         R, valid = self._checked(R, n, valid)
         H, cross_cov = dict(H), dict(cross_cov)
         for blocks in (H, cross_cov):

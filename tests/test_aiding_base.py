@@ -128,6 +128,26 @@ def test_invalid_runs_are_masked_and_finite():
     assert data.valid[2, 1] and not data.valid[0, 1]
 
 
+@pytest.mark.filterwarnings("ignore:overflow encountered in reduce:RuntimeWarning")  # numpy's, on the overflowing sum
+def test_finite_entries_whose_sum_overflows_stay_valid():
+    """All-finite residuals and blocks are told by one sum (``_finite_runs``); entries near the float64 maximum make
+    that sum overflow to inf while every entry is finite: those runs must stay valid (the per-run test decides),
+    and an inf entry next to them must still make its own run invalid."""
+    big = np.finfo(float).max / 2
+
+    class Huge(ToyAiding):
+        def measurement(self, ctx, values):
+            z = np.full((N, 2), big)  # the sum over all runs overflows
+            z[3, 0] = np.inf  # run 3 alone is not finite
+            H = np.broadcast_to(np.full((2, 3), big), (N, 2, 3)).copy()  # a batched block whose sum overflows too
+            return z, {"pos": H}, np.diag([4.0, 9.0])
+
+    res = Huge().residual(toy_ctx(toy_data()))
+    assert not np.isfinite(np.full((N, 2), big).sum())  # (the case this test is about)
+    assert res.valid.tolist() == [True, True, True, False]
+    assert np.all(res.z[:3] == big) and res.z[3, 0] == 0.0
+
+
 def test_a_non_finite_jacobian_or_covariance_makes_the_run_invalid():
     class NanModel(ToyAiding):
         def measurement(self, ctx, values):

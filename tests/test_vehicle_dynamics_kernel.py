@@ -112,6 +112,28 @@ def test_a_bad_actuator_sample_holds_the_runs_last_good_one():
         np.testing.assert_array_equal(fctrl[0], data.values["fctrl"][0, s0 if stale else s])
 
 
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_a_run_with_a_non_finite_residual_is_invalid_and_masked(backend):
+    """A NaN velocity estimate in one run (the residual's z non-finite there): that run alone is invalid with z = 0,
+    the others valid and untouched, on both backends (the compiled path tells "all finite" by one sum first)."""
+    from dataclasses import replace
+
+    kit = make_context(n_runs=5, duration_s=4.0)
+    src = VehicleDynamicsAiding(setup=kit.setup(), backend=backend)
+    layout = _layout_of(src)
+    k = 60
+    src.initial_covariance(kit.step_context(k - 1, layout).nav)
+    ctx = kit.step_context(k, layout)
+    src.propagate(ctx)
+    clean = src.residual(ctx)
+    nav = replace(ctx.nav, vel_e=ctx.nav.vel_e.copy())
+    nav.vel_e[2, 1] = np.nan
+    result = src.residual(replace(ctx, nav=nav))
+    assert clean.valid.all() and result.valid.tolist() == [True, True, False, True, True]
+    assert np.all(result.z[2] == 0.0) and np.isfinite(result.z).all()
+    np.testing.assert_array_equal(result.z[[0, 1, 3, 4]], clean.z[[0, 1, 3, 4]])
+
+
 @pytest.mark.parametrize("n", [1, 7, 150])
 def test_to_body_has_einsums_bits(n):
     """The rotation kernel against the einsum it stands for, bit for bit (the VD source relies on it: its results did

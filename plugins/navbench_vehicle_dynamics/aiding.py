@@ -38,6 +38,8 @@ a-posteriori point, a difference of one correction).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from navbench.errors import ConfigError
@@ -388,7 +390,10 @@ class VehicleDynamicsAiding:
             f64(jac["vv"], float), f64(jac["vR"], float), f64(jac["vw"], float), self.q_acc, self.q_gyro, self.dt,
             model_var, self.cross_covariance, z, H["vel"], H["att"], H["bias_acc"], H["bias_gyro"], H["omega"], R,
             m_vel, m_att)
-        valid = self._fctrl_fresh & np.isfinite(z).all(axis=1)
+        # All finite (the common step) told by one sum: a NaN or inf entry makes it non-finite (an overflowing sum
+        # takes the per-run test), 1.6 µs against 2.9 on a few runs.
+        finite = math.isfinite(z.sum())
+        valid = self._fctrl_fresh.copy() if finite else self._fctrl_fresh & np.isfinite(z).all(axis=1)
         if np.count_nonzero(valid) != n:  # (z is this call's own array: at the common step it goes on as it is)
             z = np.where(valid[:, None], z, 0.0)
         return AidingResult(z=z, H=H, R=R, valid=valid, cross_cov=cross)
