@@ -209,3 +209,19 @@ def test_held_input_rk4_is_the_vd_sources_rk4(n, level):
         np.testing.assert_array_equal(g, s, err_msg=name)
         _assert_close(g, r, name)
         assert not np.allclose(g, {"omega": omega, "vel_free": vel_free}[name], rtol=0, atol=1e-9), "no step taken"
+
+
+def test_the_tables_fields_are_the_kernels_parameters_in_order():
+    """``run`` and ``run_held_input_rk4`` hand ``*tables`` over as the kernels' table parameters: PlantTables' fields
+    must be those parameters, in order (a reordering would pass wrong arrays, or fail to compile)."""
+    import inspect
+
+    from navbench_infante._kernels import PlantTables, evaluate, held_input_rk4
+
+    renamed = {"t_mono_f": "mono_factors", "t_mono_deg": "mono_degree", "t_k": "speed_per_rate",
+               "t_pow": "strip_powers"}
+    for kernel, first, n_after in ((evaluate, "t_mono_f", 1), (held_input_rk4, "t_mono_f", 2)):
+        params = list(inspect.signature(kernel.py_func).parameters)
+        start = params.index(first)
+        tables = params[start:len(params) - n_after]
+        assert [renamed.get(p, p.removeprefix("t_")) for p in tables] == list(PlantTables._fields), kernel

@@ -354,12 +354,10 @@ def evaluate(order, apply_minv, vel, omega, mat, fctrl, t_mono_f, t_mono_deg, n_
 
 
 def run(tables: PlantTables, order: int, apply_minv: bool, vel, omega, mat, fctrl, out) -> None:
-    """:func:`evaluate` with the tables unpacked (inputs as it documents, float64 C-contiguous)."""
-    t = tables
-    evaluate(order, apply_minv, vel, omega, mat, fctrl, t.mono_factors, t.mono_degree, t.n_value_monos, t.val_row,
-             t.val_dof, t.val_coef, t.jac_row, t.jac_dof, t.jac_var, t.jac_coef, t.n_state_entries, t.dtau_dg,
-             t.speed_per_rate, t.ct1, t.eps_den, t.strip_powers, t.c_cross, t.plan_col, t.plan_dof, t.plan_src,
-             t.plan_sign, t.n_value_plan, t.minv, out)
+    """:func:`evaluate` with the tables unpacked (inputs as it documents, float64 C-contiguous): PlantTables' fields
+    are, in order, evaluate's parameters from ``t_mono_f`` to ``t_minv`` (one star-unpacking, not 23 attribute reads
+    at every call)."""
+    evaluate(order, apply_minv, vel, omega, mat, fctrl, *tables, out)
 
 
 @njit(**_JIT)
@@ -414,9 +412,5 @@ def held_input_rk4(dt, omega, vel_free, vel_held, mat, fctrl, t_mono_f, t_mono_d
 
 def run_held_input_rk4(tables: PlantTables, dt: float, omega, vel_free, vel_held, mat, fctrl, omega_out,
                        vel_out) -> None:
-    """:func:`held_input_rk4` with the tables unpacked (inputs as it documents)."""
-    t = tables
-    held_input_rk4(dt, omega, vel_free, vel_held, mat, fctrl, t.mono_factors, t.mono_degree, t.n_value_monos,
-                   t.val_row, t.val_dof, t.val_coef, t.jac_row, t.jac_dof, t.jac_var, t.jac_coef, t.n_state_entries,
-                   t.dtau_dg, t.speed_per_rate, t.ct1, t.eps_den, t.strip_powers, t.c_cross, t.plan_col, t.plan_dof,
-                   t.plan_src, t.plan_sign, t.n_value_plan, t.minv, omega_out, vel_out)
+    """:func:`held_input_rk4` with the tables unpacked (inputs as it documents; the fields in order, as :func:`run`)."""
+    held_input_rk4(dt, omega, vel_free, vel_held, mat, fctrl, *tables, omega_out, vel_out)

@@ -384,12 +384,14 @@ class VehicleDynamicsAiding:
         m_vel, m_att = (cross["vel"], cross["att"]) if cross else (_NO_CROSS, _NO_CROSS)
         model_var = self.settle_accel_var if ctx.time_s < self.settle_s else self.accel_model_var
         f64 = np.ascontiguousarray
+        # (The Jacobian blocks as they are: float64 views into the plant's one array, not contiguous; the kernel reads
+        # them strided instead of three copies per step.)
         self._residual_kernel(
             f64(nav.mat_eb, float), f64(nav.vel_e, float), self.current_e, f64(imu.omega_b, float),
             f64(imu.specific_force_b, float), self.gravity_e, f64(self.omega_b, float), f64(self._f_v, float),
-            f64(jac["vv"], float), f64(jac["vR"], float), f64(jac["vw"], float), self.q_acc, self.q_gyro, self.dt,
-            model_var, self.cross_covariance, z, H["vel"], H["att"], H["bias_acc"], H["bias_gyro"], H["omega"], R,
-            m_vel, m_att)
+            np.asarray(jac["vv"], float), np.asarray(jac["vR"], float), np.asarray(jac["vw"], float), self.q_acc,
+            self.q_gyro, self.dt, model_var, self.cross_covariance, z, H["vel"], H["att"], H["bias_acc"],
+            H["bias_gyro"], H["omega"], R, m_vel, m_att)
         # All finite (the common step) told by one sum: a NaN or inf entry makes it non-finite (an overflowing sum
         # takes the per-run test), 1.6 µs against 2.9 on a few runs.
         finite = math.isfinite(z.sum())
