@@ -211,17 +211,27 @@ def test_held_input_rk4_is_the_vd_sources_rk4(n, level):
         assert not np.allclose(g, {"omega": omega, "vel_free": vel_free}[name], rtol=0, atol=1e-9), "no step taken"
 
 
-def test_the_tables_fields_are_the_kernels_parameters_in_order():
-    """``run`` and ``run_held_input_rk4`` hand ``*tables`` over as the kernels' table parameters: PlantTables' fields
-    must be those parameters, in order (a reordering would pass wrong arrays, or fail to compile)."""
+def test_the_flattened_tables_are_the_kernels_parameters_in_order():
+    """The kernels' entry points take the tables as two arrays (``flatten``) and hand ``*_unflatten(ints, floats)``
+    to ``evaluate`` and ``held_input_rk4`` as their table parameters: PlantTables' fields must be those parameters
+    in order (a reordering would pass wrong arrays, or fail to compile), and unflattening must give back every
+    table, equal, of its dtype and C-contiguous, for several run counts (group layouts)."""
     import inspect
 
-    from navbench_infante._kernels import PlantTables, evaluate, held_input_rk4
+    from navbench_infante import _kernels
 
     renamed = {"t_mono_f": "mono_factors", "t_mono_deg": "mono_degree", "t_k": "speed_per_rate",
                "t_pow": "strip_powers"}
-    for kernel, first, n_after in ((evaluate, "t_mono_f", 1), (held_input_rk4, "t_mono_f", 2)):
+    for kernel, n_after in ((_kernels.evaluate, 1), (_kernels.held_input_rk4, 2)):
         params = list(inspect.signature(kernel.py_func).parameters)
-        start = params.index(first)
-        tables = params[start:len(params) - n_after]
-        assert [renamed.get(p, p.removeprefix("t_")) for p in tables] == list(PlantTables._fields), kernel
+        tables = params[params.index("t_mono_f"):len(params) - n_after]
+        assert [renamed.get(p, p.removeprefix("t_")) for p in tables] == list(_kernels.PlantTables._fields), kernel
+    for n_runs in (1, 5, 70):
+        flat = InfantePlant(perturbation=1, streams=RunStreams(3, tuple(range(n_runs)), "t"))._tables()
+        back = _kernels._unflatten(flat.ints, flat.floats)
+        assert len(back) == len(flat.tables)
+        for name, got, want in zip(flat.tables._fields, back, flat.tables):
+            if isinstance(want, np.ndarray):
+                assert got.dtype == want.dtype and got.flags.c_contiguous and np.array_equal(got, want), name
+            else:
+                assert got == want, name

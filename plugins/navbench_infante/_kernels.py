@@ -353,11 +353,80 @@ def evaluate(order, apply_minv, vel, omega, mat, fctrl, t_mono_f, t_mono_deg, n_
                         out[lead, n, i, col] = res[i, col, lane]
 
 
-def run(tables: PlantTables, order: int, apply_minv: bool, vel, omega, mat, fctrl, out) -> None:
-    """:func:`evaluate` with the tables unpacked (inputs as it documents, float64 C-contiguous): PlantTables' fields
-    are, in order, evaluate's parameters from ``t_mono_f`` to ``t_minv`` (one star-unpacking, not 23 attribute reads
-    at every call)."""
-    evaluate(order, apply_minv, vel, omega, mat, fctrl, *tables, out)
+class FlatTables(NamedTuple):
+    """:class:`PlantTables` in two arrays, what the kernels' entry points take (:func:`flatten`): a compiled call
+    costs ~90 ns per array argument to hand over, and the 23 tables were most of the ~30 arguments of each of the
+    two plant calls of a filter step. ``ints`` (intp): the sizes M, E, J, P, S, G, lanes, then ``n_value_monos``,
+    ``n_state_entries``, ``n_value_plan``, then the integer tables one after the other; ``floats``: ``ct1``,
+    ``eps_den``, then the float tables. ``tables``: the PlantTables they came from."""
+
+    ints: np.ndarray
+    floats: np.ndarray
+    tables: PlantTables
+
+
+_N_HEADER = 10  # ints[:10]: M, E, J, P, S, G, lanes, n_value_monos, n_state_entries, n_value_plan
+
+
+def flatten(t: PlantTables) -> FlatTables:
+    """The tables in the layout of :func:`_unflatten` (which the kernels' entry points undo without a copy)."""
+    n_groups, n_entries, lanes = t.val_coef.shape
+    header = [len(t.mono_degree), n_entries, len(t.jac_row), len(t.plan_col), t.strip_powers.shape[1], n_groups,
+              lanes, t.n_value_monos, t.n_state_entries, t.n_value_plan]
+    ints = np.concatenate([np.array(header, np.intp)] + [np.ravel(a).astype(np.intp) for a in (
+        t.mono_factors, t.mono_degree, t.val_row, t.val_dof, t.jac_row, t.jac_dof, t.jac_var, t.plan_col, t.plan_dof,
+        t.plan_src)])
+    floats = np.concatenate([np.array([t.ct1, t.eps_den])] + [np.ravel(a).astype(float) for a in (
+        t.val_coef, t.jac_coef, t.dtau_dg, t.speed_per_rate, t.strip_powers, t.c_cross, t.plan_sign, t.minv)])
+    return FlatTables(ints, floats, t)
+
+
+@njit(**_JIT)
+def _unflatten(ints, floats):
+    """:class:`PlantTables`' fields, in order, as C-contiguous views of :func:`flatten`'s two arrays."""
+    n_mono, n_entries, n_jac, n_plan, n_strips, n_groups, lanes = (ints[0], ints[1], ints[2], ints[3], ints[4],
+                                                                  ints[5], ints[6])  # fmt: skip
+    i = _N_HEADER
+    mono_factors = ints[i:i + 4 * n_mono].reshape((n_mono, 4))
+    i += 4 * n_mono
+    mono_degree = ints[i:i + n_mono]
+    i += n_mono
+    val_row, val_dof = ints[i:i + n_entries], ints[i + n_entries:i + 2 * n_entries]
+    i += 2 * n_entries
+    jac_row, jac_dof, jac_var = ints[i:i + n_jac], ints[i + n_jac:i + 2 * n_jac], ints[i + 2 * n_jac:i + 3 * n_jac]
+    i += 3 * n_jac
+    plan_col, plan_dof, plan_src = (ints[i:i + n_plan], ints[i + n_plan:i + 2 * n_plan],
+                                    ints[i + 2 * n_plan:i + 3 * n_plan])  # fmt: skip
+    f = 2
+    val_coef = floats[f:f + n_groups * n_entries * lanes].reshape((n_groups, n_entries, lanes))
+    f += n_groups * n_entries * lanes
+    jac_coef = floats[f:f + n_groups * n_jac * lanes].reshape((n_groups, n_jac, lanes))
+    f += n_groups * n_jac * lanes
+    dtau_dg = floats[f:f + n_groups * 18 * lanes].reshape((n_groups, 3, 6, lanes))
+    f += n_groups * 18 * lanes
+    speed_per_rate = floats[f:f + n_groups * lanes].reshape((n_groups, lanes))
+    f += n_groups * lanes
+    strip_powers = floats[f:f + 3 * n_strips].reshape((3, n_strips))
+    f += 3 * n_strips
+    c_cross = floats[f:f + n_groups * 2 * lanes].reshape((n_groups, 2, lanes))
+    f += n_groups * 2 * lanes
+    plan_sign = floats[f:f + n_plan]
+    f += n_plan
+    minv = floats[f:f + n_groups * 36 * lanes].reshape((n_groups, 6, 6, lanes))
+    return (mono_factors, mono_degree, ints[7], val_row, val_dof, val_coef, jac_row, jac_dof, jac_var, jac_coef,
+            ints[8], dtau_dg, speed_per_rate, floats[0], floats[1], strip_powers, c_cross, plan_col, plan_dof,
+            plan_src, plan_sign, ints[9], minv)
+
+
+@njit(**_JIT)
+def evaluate_flat(order, apply_minv, vel, omega, mat, fctrl, ints, floats, out):
+    """:func:`evaluate` on :func:`flatten`'s tables."""
+    evaluate(order, apply_minv, vel, omega, mat, fctrl, *_unflatten(ints, floats), out)
+
+
+def run(tables: FlatTables, order: int, apply_minv: bool, vel, omega, mat, fctrl, out) -> None:
+    """:func:`evaluate` (inputs as it documents, float64 C-contiguous) on the flattened tables."""
+    evaluate_flat(order, apply_minv, vel, omega, mat, fctrl, tables.ints, tables.floats, out)
 
 
 @njit(**_JIT)
@@ -410,7 +479,13 @@ def held_input_rk4(dt, omega, vel_free, vel_held, mat, fctrl, t_mono_f, t_mono_d
                                                       + k_v[3, r, c])  # fmt: skip
 
 
-def run_held_input_rk4(tables: PlantTables, dt: float, omega, vel_free, vel_held, mat, fctrl, omega_out,
+@njit(**_JIT)
+def held_input_rk4_flat(dt, omega, vel_free, vel_held, mat, fctrl, ints, floats, omega_out, vel_out):
+    """:func:`held_input_rk4` on :func:`flatten`'s tables."""
+    held_input_rk4(dt, omega, vel_free, vel_held, mat, fctrl, *_unflatten(ints, floats), omega_out, vel_out)
+
+
+def run_held_input_rk4(tables: FlatTables, dt: float, omega, vel_free, vel_held, mat, fctrl, omega_out,
                        vel_out) -> None:
-    """:func:`held_input_rk4` with the tables unpacked (inputs as it documents; the fields in order, as :func:`run`)."""
-    held_input_rk4(dt, omega, vel_free, vel_held, mat, fctrl, *tables, omega_out, vel_out)
+    """:func:`held_input_rk4` (inputs as it documents) on the flattened tables."""
+    held_input_rk4_flat(dt, omega, vel_free, vel_held, mat, fctrl, tables.ints, tables.floats, omega_out, vel_out)

@@ -558,10 +558,12 @@ class InfanteDynamics:
         self._kernel_tables = None  # packed on the first compiled evaluation
 
     def _tables(self):
-        """The compiled kernels' copy of this plant's tables (:func:`navbench_infante._kernels.pack`), made once."""
+        """The compiled kernels' copy of this plant's tables (:func:`navbench_infante._kernels.pack`, flattened into
+        the two arrays the kernels take), made once."""
         if self._kernel_tables is None:
-            self._kernel_tables = _KERNELS[0].pack(self, (_ONE, _U, _P, _DB2, _UEPS, _PROP, _GX, _N_AUG),
-                                                   _JAC_STATE + _JAC_FINS)
+            kernels = _KERNELS[0]
+            self._kernel_tables = kernels.flatten(kernels.pack(self, (_ONE, _U, _P, _DB2, _UEPS, _PROP, _GX, _N_AUG),
+                                                               _JAC_STATE + _JAC_FINS))
         return self._kernel_tables
 
     def _evaluate_compiled(self, vel_b, omega_b, mat_eb, fctrl, order: int, apply_minv: bool = True) -> np.ndarray:
