@@ -59,6 +59,30 @@ def test_kernel_runs_are_batch_independent():
         np.testing.assert_array_equal(imu1.omega_b[0], imu.omega_b[run])
 
 
+def test_strided_inputs_give_the_bits_of_contiguous_ones():
+    """The kernels take the increments and the correction's blocks as they come: a step's slice of a longer record
+    (what the navigation loop hands ``propagate``) and column slices of one (N, 15) array (what the filter's reset
+    hands ``correct``), not contiguous. Oracle: the same values copied contiguous; bit for bit."""
+    ins = StrapdownINS(backend="numba")
+    nav, dtheta, dvel = _inputs(9, 6, seed=4, rate_scale=2.0)
+    step = slice(2, 4)  # two high-rate samples of six: a (9, 2, 3) view with the record's strides
+    strided, contiguous = (dtheta[:, step], dvel[:, step]), (dtheta[:, step].copy(), dvel[:, step].copy())
+    assert not strided[0].flags.c_contiguous
+    (new_s, imu_s), (new_c, imu_c) = (ins.propagate(nav, *inputs) for inputs in (strided, contiguous))
+    for name in ("pos_e", "vel_e", "mat_eb"):
+        np.testing.assert_array_equal(getattr(new_s, name), getattr(new_c, name))
+    np.testing.assert_array_equal(imu_s.omega_b, imu_c.omega_b)
+    x = 1e-2 * np.random.default_rng(5).normal(size=(9, 15))
+    blocks = ("pos", "vel", "att", "bias_acc", "bias_gyro")
+    views = {b: x[:, 3 * i:3 * i + 3] for i, b in enumerate(blocks)}
+    assert not views["att"].flags.c_contiguous
+    by_view, by_copy = nav.copy(), nav.copy()
+    ins.correct(by_view, views)
+    ins.correct(by_copy, {b: v.copy() for b, v in views.items()})
+    for name in ("pos_e", "vel_e", "mat_eb", "bias_acc_b", "bias_gyro_b"):
+        np.testing.assert_array_equal(getattr(by_view, name), getattr(by_copy, name))
+
+
 @pytest.mark.parametrize("scale", [1e-6, 0.05, 2.0])  # below and above the small-angle series switch (1e-4 rad)
 def test_compiled_correction_equals_the_numpy_reference(scale):
     rng = np.random.default_rng(11)

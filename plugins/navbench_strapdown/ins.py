@@ -459,7 +459,10 @@ class StrapdownINS:
         pos, vel, omega, force = (np.empty((n_runs, 3)) for _ in range(4))
         mat = np.empty((n_runs, 3, 3))
         f64 = np.ascontiguousarray
-        self._kernel(f64(dtheta_b), f64(dvel_b), f64(nav.bias_gyro_b, float), f64(nav.bias_acc_b, float),
+        # (The increments as they are: the loop hands a step's slice of the whole record, not contiguous at N > 1;
+        # the kernel reads it strided instead of two copies per step.)
+        self._kernel(np.asarray(dtheta_b), np.asarray(dvel_b), f64(nav.bias_gyro_b, float),
+                     f64(nav.bias_acc_b, float),
                      f64(nav.pos_e, float), f64(nav.vel_e, float), f64(nav.mat_eb, float), cyc.coning, cyc.sculling,
                      cyc.position, cyc.s_weights, self.dt_high, self.dt, self.gravity_e, self.exact_rotation,
                      _SERIES_THETA_SQ, pos, vel, mat, omega, force)
@@ -472,10 +475,12 @@ class StrapdownINS:
         """Direct feedback, paper eq. (7) and below: R̂⁺ = R̃ᵀ(δλ̂) R̂⁻, p̂⁺ = p̂⁻ − δp̂, … (in place); ``dx`` maps the
         base blocks to (N, 3). The numba backend does it in one compiled call on the same formulas."""
         if self._correct_kernel is not None and _in_place_ok(nav):
-            f64 = np.ascontiguousarray
+            # (The blocks as they are, float64: the filter's reset hands over column slices of one (N, n) array,
+            # not contiguous at N > 1; the kernel reads them strided instead of five copies per step.)
+            as_is = np.asarray
             self._correct_kernel(nav.pos_e, nav.vel_e, nav.mat_eb, nav.bias_acc_b, nav.bias_gyro_b,
-                                 f64(dx["pos"], float), f64(dx["vel"], float), f64(dx["att"], float),
-                                 f64(dx["bias_acc"], float), f64(dx["bias_gyro"], float), _SO3_SMALL_ANGLE)
+                                 as_is(dx["pos"], float), as_is(dx["vel"], float), as_is(dx["att"], float),
+                                 as_is(dx["bias_acc"], float), as_is(dx["bias_gyro"], float), _SO3_SMALL_ANGLE)
             return
         nav.pos_e -= dx["pos"]
         nav.vel_e -= dx["vel"]
