@@ -152,27 +152,42 @@ def test_the_diagnostics_reach_the_filter(propagator):
     assert 0.0 < change < 0.1 * np.abs(a.arrays["pos_err"]).max()
 
 
-def test_the_recorded_euler_error_kernel_equals_the_numpy_formulas():
-    """The record's compiled Euler-angle error against ``angle_wrap(euler_from_mat(R̂) − euler_ref)``: uniform
-    attitudes, pitch at ±90° (the clip), references that put the difference across ±π (the wrap), a NaN run; equal
-    to the rounding of atan2/asin (1e-14 rad; bit for bit on the development machine: both call the C library), or
-    2π apart only where a difference lands on the ±π boundary itself."""
+def test_the_record_columns_kernel_equals_the_numpy_reference():
+    """The record's compiled column writer against ``write_columns_numpy`` (the errors as they are, the Euler
+    angles' ``angle_wrap(euler_from_mat(R̂) − euler_ref)``, ``sqrt(max(var, 0))``, all rounded to float32): uniform
+    attitudes, pitch at ±90° (the clip), references that put the difference across ±π (the wrap), NaN runs,
+    negative, −0 and NaN variances. The same float32 bits, except that an Euler error may be one float32 step away
+    (the C library's atan2/asin against numpy's, ~1e-16 in float64) or 2π apart where it lands on ±π itself."""
     pytest.importorskip("numba")
     from scipy.spatial.transform import Rotation
 
-    from navbench.estimation import so3
-    from navbench.simulation._record_kernels import euler_error
+    from navbench.simulation._record_kernels import write_columns
+    from navbench.simulation.navigation import COLUMN_ARRAYS, write_columns_numpy
 
-    mats = Rotation.random(500, random_state=8).as_matrix()
+    n, n_out, j = 500, 4, 2
+    rng = np.random.default_rng(8)
+    mats = Rotation.random(n, random_state=8).as_matrix()
     mats[:2] = Rotation.from_euler("ZYX", [[0.3, np.pi / 2, 0.1], [-2.0, -np.pi / 2, 1.0]]).as_matrix()
     mats[2, 2, 0] = 1.0 + 1e-12  # a pitch sine just outside [−1, 1]: clipped
     mats[3, 0, 0] = np.nan
+    err = {name: rng.normal(0, 10.0 ** rng.uniform(-6, 2), (n, 3)) for name in ("pos", "vel", "att")}
+    err["vel"][5, 1] = np.nan
+    var = 10.0 ** rng.uniform(-12, 3, (n, 18))
+    var[6, [0, 4, 8]] = [-1e-9, -0.0, np.nan]  # clipped, −0 (+0 after np.maximum), NaN kept
     for ref in (np.zeros(3), np.array([3.1, -3.1, 3.14159]), np.array([-np.pi, np.pi / 2, np.pi])):
-        out = np.empty((len(mats), 3))
-        euler_error(mats, ref, out)
-        want = so3.angle_wrap(so3.euler_from_mat(mats) - ref)
-        np.testing.assert_array_equal(np.isnan(out), np.isnan(want))
-        close = np.abs(out - want) <= 1e-14
-        wrapped = (np.abs(np.abs(out - want) - 2 * np.pi) <= 1e-14) & (np.abs(np.abs(want) - np.pi) <= 1e-14)
-        assert np.all(close | wrapped | np.isnan(want))
-        assert np.all((out[~np.isnan(out)] > -np.pi - 1e-15) & (out[~np.isnan(out)] <= np.pi))
+        got, want = ({name: np.full((n, n_out, 3), np.nan, np.float32) for name in COLUMN_ARRAYS} for _ in range(2))
+        write_columns(j, mats, ref, err["pos"], err["vel"], err["att"], var, *(got[name] for name in COLUMN_ARRAYS))
+        write_columns_numpy(want, j, mats, ref, err, var)
+        for name in COLUMN_ARRAYS:
+            a, b = got[name], want[name]
+            assert np.array_equal(np.isnan(a), np.isnan(b)), name
+            if name != "euler_err":
+                assert np.array_equal(a.view(np.uint32), b.view(np.uint32)), name  # bits, the sign of zero too
+                continue
+            a, b = a[:, j].astype(float), b[:, j].astype(float)
+            ok = ~np.isnan(b)
+            step = np.abs(a - b) <= np.spacing(np.abs(b).astype(np.float32)).astype(float)
+            wrapped = np.abs(np.abs(a - b) - 2 * np.pi) <= 1e-6
+            assert np.all((step | wrapped)[ok]), name
+            assert np.all((a[ok] > -np.pi - 1e-6) & (a[ok] <= np.pi + 1e-6))
+    assert got["pos_sd"][6, j, 0] == 0.0 and not np.signbit(got["vel_sd"][6, j, 1]) and np.isnan(got["att_sd"][6, j, 2])

@@ -1,6 +1,7 @@
 """Compiled helpers of the navigation loop's recording (optional: numba; the numpy path is the reference).
 
-:func:`euler_error` is what a recorded step spends most on at a few runs in numpy (some fifteen small calls).
+:func:`write_columns` writes a recorded step's errors, Euler-angle errors and standard deviations in one call: in
+numpy, ten assignments into the float32 records, the Euler angles' ~15 small calls and the variances' sqrt.
 """
 
 from __future__ import annotations
@@ -13,19 +14,45 @@ _JIT = {"cache": True, "nogil": True}
 
 
 @njit(**_JIT)
-def euler_error(mat_eb, euler_ref, out):
-    """``out = wrap(euler(R̂) − euler_ref)`` (N, 3) for R̂ = mat_eb (N, 3, 3) and a reference (3,) (the truth's): the
-    formulas of :func:`navbench.estimation.so3.euler_from_mat` (roll, pitch, yaw of ``Rz(yaw) Ry(pitch) Rx(roll)``)
-    and :func:`~navbench.estimation.so3.angle_wrap` (``π − mod(π − a, 2π)``, Python's float modulo as numpy's),
-    per run."""
-    two_pi = 2.0 * math.pi
-    for n in range(mat_eb.shape[0]):
+def _euler_error_run(mat_eb, n, euler_ref, c):
+    """Component ``c`` of the Euler angles' error of run ``n``, ``wrap(euler(R̂) − euler_ref)``: the formulas of
+    :func:`navbench.estimation.so3.euler_from_mat` (roll, pitch, yaw of ``Rz(yaw) Ry(pitch) Rx(roll)``; the pitch's
+    sine clipped to [−1, 1] as np.clip, which keeps a NaN) and :func:`~navbench.estimation.so3.angle_wrap`
+    (``π − mod(π − a, 2π)``, Python's float modulo as numpy's)."""
+    if c == 0:
+        e = math.atan2(mat_eb[n, 2, 1], mat_eb[n, 2, 2])
+    elif c == 1:
         s = mat_eb[n, 2, 0]
-        if s < -1.0:  # np.clip, which keeps a NaN
+        if s < -1.0:
             s = -1.0
         elif s > 1.0:
             s = 1.0
-        euler = (math.atan2(mat_eb[n, 2, 1], mat_eb[n, 2, 2]), -math.asin(s),
-                 math.atan2(mat_eb[n, 1, 0], mat_eb[n, 0, 0]))
+        e = -math.asin(s)
+    else:
+        e = math.atan2(mat_eb[n, 1, 0], mat_eb[n, 0, 0])
+    return math.pi - (math.pi - (e - euler_ref[c])) % (2.0 * math.pi)
+
+
+@njit(**_JIT)
+def write_columns(j, mat_eb, euler_ref, err_pos, err_vel, err_att, var, pos_err, vel_err, att_err, euler_err, pos_sd,
+                  vel_sd, att_sd):
+    """Column ``j`` of the recorded float32 arrays ``(N, n_out, 3)``: ``pos_err, vel_err, att_err`` the errors
+    (N, 3); ``euler_err`` the Euler angles' error of ``mat_eb (N, 3, 3)`` against ``euler_ref (3,)``; ``pos_sd,
+    vel_sd, att_sd`` ``sqrt(max(var, 0))`` of the variances' first nine entries (``var (N, ≥ 9)``; ``np.maximum``'s
+    rule: NaN stays NaN, −0 becomes +0). Each value is rounded to float32 as numpy's assignment rounds it: the bits
+    of ``navbench.simulation.navigation.write_columns_numpy``."""
+    for n in range(err_pos.shape[0]):
         for c in range(3):
-            out[n, c] = math.pi - (math.pi - (euler[c] - euler_ref[c])) % two_pi
+            pos_err[n, j, c] = err_pos[n, c]
+            vel_err[n, j, c] = err_vel[n, c]
+            att_err[n, j, c] = err_att[n, c]
+            euler_err[n, j, c] = _euler_error_run(mat_eb, n, euler_ref, c)
+            pos_sd[n, j, c] = _sd(var[n, c])
+            vel_sd[n, j, c] = _sd(var[n, 3 + c])
+            att_sd[n, j, c] = _sd(var[n, 6 + c])
+
+
+@njit(**_JIT)
+def _sd(v):
+    """``sqrt(max(v, 0))`` by ``np.maximum``'s rule (NaN stays NaN, −0 becomes +0)."""
+    return math.sqrt(v if v > 0.0 or v != v else 0.0)

@@ -305,7 +305,6 @@ class NavigationSystem:
 
     def run(self) -> BatchResult:
         n, layout, truth = self.streams.n_runs, self.layout, self.truth
-        euler_error = _euler_error_function()
         n_out = self.n_steps // self.record_every + 1
         time_out = np.arange(n_out) * self.record_every * self.dt
         arrays = {
@@ -326,18 +325,12 @@ class NavigationSystem:
         # The truth's Euler angles at every recorded step, in one call (the same for every run; per record they were
         # a sizeable part of its cost at a few runs).
         truth_euler = so3.euler_from_mat(truth.mat_eb[np.arange(n_out) * (self.record_every * self.steps_per_update)])
+        write_columns = _column_writer(arrays)
 
         def record(j: int, k: int) -> None:
             i_imu = k * self.steps_per_update
             err = self._true_error(i_imu)
-            arrays["pos_err"][:, j] = err["pos"]
-            arrays["vel_err"][:, j] = err["vel"]
-            arrays["att_err"][:, j] = err["att"]
-            arrays["euler_err"][:, j] = euler_error(self.nav.mat_eb, truth_euler[j])
-            diag = np.sqrt(np.maximum(self.estimator.variances(), 0.0))  # (clip's bits, a third of its µs)
-            arrays["pos_sd"][:, j] = diag[:, 0:3]
-            arrays["vel_sd"][:, j] = diag[:, 3:6]
-            arrays["att_sd"][:, j] = diag[:, 6:9]
+            write_columns(j, self.nav.mat_eb, truth_euler[j], err, self.estimator.variances())
             full = np.concatenate([err[name] for name in layout.names], axis=1)
             arrays["nees"][:, j] = nees_at(self.nav, full) if nees_at is not None else self.estimator.nees(full)
             for src in self.sources:
@@ -412,22 +405,39 @@ class NavigationSystem:
         )
 
 
-def _euler_error_function():
-    """``f(mat_eb (N, 3, 3), euler_ref (3,)) -> (N, 3)``: the Euler angles' error wrapped to (−π, π], by the compiled
-    kernel (:mod:`navbench.simulation._record_kernels`, the same formulas in one call) or, without numba, numpy's
-    :func:`~navbench.estimation.so3.euler_from_mat` and :func:`~navbench.estimation.so3.angle_wrap` (the reference;
-    they agree to the rounding of atan2 and asin, below the float32 the errors are recorded in)."""
+#: The recorded float32 ``(N, n_out, 3)`` arrays that one call of :func:`_column_writer`'s function fills, in order.
+COLUMN_ARRAYS = ("pos_err", "vel_err", "att_err", "euler_err", "pos_sd", "vel_sd", "att_sd")
+
+
+def write_columns_numpy(arrays: dict[str, np.ndarray], j: int, mat_eb: np.ndarray, euler_ref: np.ndarray,
+                        err: dict[str, np.ndarray], var: np.ndarray) -> None:
+    """Column ``j`` of the :data:`COLUMN_ARRAYS`: the errors ``err["pos"|"vel"|"att"]`` (N, 3); the Euler angles'
+    error ``angle_wrap(euler_from_mat(mat_eb) − euler_ref)``; the standard deviations ``sqrt(max(var, 0))`` of
+    the variances' first nine entries (``var (N, ≥ 9)``, the layout's pos, vel, att). The reference of the compiled
+    :func:`navbench.simulation._record_kernels.write_columns` (the same bits)."""
+    arrays["pos_err"][:, j] = err["pos"]
+    arrays["vel_err"][:, j] = err["vel"]
+    arrays["att_err"][:, j] = err["att"]
+    arrays["euler_err"][:, j] = so3.angle_wrap(so3.euler_from_mat(mat_eb) - euler_ref)
+    diag = np.sqrt(np.maximum(var[:, :9], 0.0))  # (clip's bits, a third of its µs)
+    arrays["pos_sd"][:, j] = diag[:, 0:3]
+    arrays["vel_sd"][:, j] = diag[:, 3:6]
+    arrays["att_sd"][:, j] = diag[:, 6:9]
+
+
+def _column_writer(arrays: dict[str, np.ndarray]):
+    """``write(j, mat_eb, euler_ref, err, var)``: :func:`write_columns_numpy` into ``arrays``, by the compiled kernel
+    (one call instead of ten assignments and their numpy calls, at every recorded step) where numba imports."""
     try:
-        from navbench.simulation._record_kernels import euler_error as kernel
+        from navbench.simulation._record_kernels import write_columns as kernel
     except ImportError:
-        return lambda mat_eb, euler_ref: so3.angle_wrap(so3.euler_from_mat(mat_eb) - euler_ref)
+        return lambda j, mat_eb, euler_ref, err, var: write_columns_numpy(arrays, j, mat_eb, euler_ref, err, var)
+    out = tuple(arrays[name] for name in COLUMN_ARRAYS)
 
-    def euler_error(mat_eb: np.ndarray, euler_ref: np.ndarray) -> np.ndarray:
-        out = np.empty((mat_eb.shape[0], 3))
-        kernel(mat_eb, euler_ref, out)
-        return out
+    def write(j: int, mat_eb: np.ndarray, euler_ref: np.ndarray, err: dict[str, np.ndarray], var: np.ndarray) -> None:
+        kernel(j, mat_eb, euler_ref, err["pos"], err["vel"], err["att"], var, *out)
 
-    return euler_error
+    return write
 
 
 __all__ = ["BatchResult", "NavigationSystem", "build_estimator", "check_composes", "compose", "error_layout",
