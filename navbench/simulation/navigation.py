@@ -342,33 +342,40 @@ class NavigationSystem:
         record(0, 0)
         imu_vals = self.imu.values
         dtheta_all, dvel_all = imu_vals["dtheta_b"], imu_vals["dvel_b"]
-        K = self.steps_per_update
-        second_order = bool(getattr(self.propagator, "second_order", ()))
-        at_truth = getattr(self.propagator, "linearize_at", "estimate") == "truth"
-        nonlinear = getattr(self.estimator, "predict_nonlinear", None)  # an estimator that propagates errors itself
+        K, dt, record_every = self.steps_per_update, self.dt, self.record_every
+        sensors, stateful = self.sensors, self.stateful
+        propagator, estimator = self.propagator, self.estimator
+        second_order = bool(getattr(propagator, "second_order", ()))
+        at_truth = getattr(propagator, "linearize_at", "estimate") == "truth"
+        nonlinear = getattr(estimator, "predict_nonlinear", None)  # an estimator that propagates errors itself
+        # (The step's calls bound once: ~30 attribute lookups a step fewer, where a step is ~300 small calls.)
+        propagate, error_model, correct = propagator.propagate, propagator.error_model, propagator.correct
+        predict, update, reset = estimator.predict, estimator.update, estimator.reset
         for k in range(1, self.n_steps + 1):
             i0, i1 = (k - 1) * K, k * K
             nav_before = self.nav  # propagate returns a new state; this one stays the step's a-posteriori start
-            self.nav, imu_step = self.propagator.propagate(self.nav, dtheta_all[:, i0:i1], dvel_all[:, i0:i1])
-            ctx = StepContext(k, k * self.dt, self.nav, imu_step, self.sensors, layout, self.propagator)
+            self.nav, imu_step = propagate(nav_before, dtheta_all[:, i0:i1], dvel_all[:, i0:i1])
+            nav = self.nav
+            ctx = StepContext(k, k * dt, nav, imu_step, sensors, layout, propagator)
             if at_truth:  # diagnostic ideal EKF: the INS Jacobians at the true state
-                models = [self.propagator.error_model(self._linearization_point(i1), self._true_imu_step(i1, imu_step))]
+                models = [error_model(self._linearization_point(i1), self._true_imu_step(i1, imu_step))]
             else:
-                models = [self.propagator.error_model(self.nav, imu_step)]
-            models.extend(src.propagate(ctx) for src in self.stateful)
+                models = [error_model(nav, imu_step)]
+            if stateful:
+                models += [src.propagate(ctx) for src in stateful]
             if nonlinear is not None:
-                nonlinear(models, self.dt, PropagationStep(nav_before, dtheta_all[:, i0:i1], dvel_all[:, i0:i1],
-                                                           self.propagator))
+                nonlinear(models, dt, PropagationStep(nav_before, dtheta_all[:, i0:i1], dvel_all[:, i0:i1],
+                                                      propagator))
             else:
-                self.estimator.predict(models, self.dt)
+                predict(models, dt)
             if second_order:
                 self._add_second_order_mean(imu_step)
-            j = k // self.record_every if k % self.record_every == 0 else -1
+            j = k // record_every if k % record_every == 0 else -1
             for src in self.sources:
                 result = src.residual(ctx)
                 if result is None:
                     continue
-                stats = self.estimator.update(result)
+                stats = update(result)
                 # count_nonzero, not .any(): a third of its µs on a few runs, where a step is ~300 numpy calls of
                 # ~1 µs (also below and in the sources' valid tests); cheaper than the int += bool it saves.
                 if np.count_nonzero(stats.gated):
@@ -376,12 +383,12 @@ class NavigationSystem:
                 if j >= 0:
                     nis[src.name][:, j] = stats.nis
                     nis_dof[src.name][:, j] = np.where(stats.applied, result.z.shape[1], 0)
-            dx = reset_at(self.nav) if reset_at is not None else self.estimator.reset()
-            self.propagator.correct(self.nav, dx)
-            for src in self.stateful:
+            dx = reset_at(nav) if reset_at is not None else reset()
+            correct(nav, dx)
+            for src in stateful:
                 src.correct({b: dx[b] for b, _ in src.extra_states}, ctx)
-            if np.count_nonzero(self.estimator.diverged):  # (one test at the common step: no run has diverged)
-                newly = self.estimator.diverged & np.isnan(diverged_at)
+            if np.count_nonzero(estimator.diverged):  # (one test at the common step: no run has diverged)
+                newly = estimator.diverged & np.isnan(diverged_at)
                 diverged_at[newly] = k * self.dt
             if j >= 0:
                 record(j, k)

@@ -456,8 +456,8 @@ class StrapdownINS:
     def _propagate_compiled(self, nav: NavState, dtheta_b: np.ndarray, dvel_b: np.ndarray) -> tuple[NavState, ImuStep]:
         """:meth:`propagate` by the compiled kernel (the same formulas, one loop over the runs)."""
         n_runs, cyc = nav.n_runs, self._cycle
-        pos, vel, omega, force = (np.empty((n_runs, 3)) for _ in range(4))
-        mat = np.empty((n_runs, 3, 3))
+        empty, shape = np.empty, (n_runs, 3)  # (four calls: a generator of them cost 60 % more)
+        pos, vel, omega, force, mat = empty(shape), empty(shape), empty(shape), empty(shape), empty((n_runs, 3, 3))
         f64 = np.ascontiguousarray
         # (The increments as they are: the loop hands a step's slice of the whole record, not contiguous at N > 1;
         # the kernel reads it strided instead of two copies per step.)
