@@ -424,9 +424,22 @@ def evaluate_flat(order, apply_minv, vel, omega, mat, fctrl, ints, floats, out):
     evaluate(order, apply_minv, vel, omega, mat, fctrl, *_unflatten(ints, floats), out)
 
 
+@njit(**_JIT)
+def evaluate_points_flat(order, apply_minv, vel, omega, mat, fctrl, ints, floats, out):
+    """:func:`evaluate_flat` for one point per run: ``vel, omega (N, 3)``, ``mat (N, 3, 3)``, ``fctrl (N, 5)``,
+    ``out (N, 6, X)``, C-contiguous (one leading evaluation, as views: the reshapes cost nothing here)."""
+    n = vel.shape[0]
+    evaluate(order, apply_minv, vel.reshape((1, n, 3)), omega.reshape((1, n, 3)), mat.reshape((1, n, 3, 3)),
+             fctrl.reshape((1, n, 5)), *_unflatten(ints, floats), out.reshape((1, n, 6, out.shape[2])))
+
+
 def run(tables: FlatTables, order: int, apply_minv: bool, vel, omega, mat, fctrl, out) -> None:
-    """:func:`evaluate` (inputs as it documents, float64 C-contiguous) on the flattened tables."""
-    evaluate_flat(order, apply_minv, vel, omega, mat, fctrl, tables.ints, tables.floats, out)
+    """:func:`evaluate` (inputs as it documents, float64 C-contiguous) on the flattened tables; inputs of one point
+    per run, ``(N, ·)`` with ``out (N, 6, X)``, by :func:`evaluate_points_flat`."""
+    if out.ndim == 3:
+        evaluate_points_flat(order, apply_minv, vel, omega, mat, fctrl, tables.ints, tables.floats, out)
+    else:
+        evaluate_flat(order, apply_minv, vel, omega, mat, fctrl, tables.ints, tables.floats, out)
 
 
 @njit(**_JIT)
@@ -481,11 +494,15 @@ def held_input_rk4(dt, omega, vel_free, vel_held, mat, fctrl, t_mono_f, t_mono_d
 
 @njit(**_JIT)
 def held_input_rk4_flat(dt, omega, vel_free, vel_held, mat, fctrl, ints, floats, omega_out, vel_out):
-    """:func:`held_input_rk4` on :func:`flatten`'s tables."""
-    held_input_rk4(dt, omega, vel_free, vel_held, mat, fctrl, *_unflatten(ints, floats), omega_out, vel_out)
+    """:func:`held_input_rk4` on :func:`flatten`'s tables, with ``mat (N, 3, 3)`` and ``fctrl (N, 5)`` (C-contiguous:
+    its one leading evaluation added here, as views)."""
+    n = omega.shape[0]
+    held_input_rk4(dt, omega, vel_free, vel_held, mat.reshape((1, n, 3, 3)), fctrl.reshape((1, n, 5)),
+                   *_unflatten(ints, floats), omega_out, vel_out)
 
 
 def run_held_input_rk4(tables: FlatTables, dt: float, omega, vel_free, vel_held, mat, fctrl, omega_out,
                        vel_out) -> None:
-    """:func:`held_input_rk4` (inputs as it documents) on the flattened tables."""
+    """:func:`held_input_rk4` on the flattened tables (inputs as it documents, but ``mat (N, 3, 3)`` and
+    ``fctrl (N, 5)``, float64 C-contiguous)."""
     held_input_rk4_flat(dt, omega, vel_free, vel_held, mat, fctrl, tables.ints, tables.floats, omega_out, vel_out)

@@ -575,10 +575,9 @@ class InfanteDynamics:
         if (n >= 0 and _plain(vel_b, (n, 3)) and _plain(omega_b, (n, 3)) and _plain(mat_eb, (n, 3, 3))
                 and _plain(fctrl, (n, 5))):
             # The common call (one point per run, (N, ·) each): the general path below with its shapes known.
-            out = np.empty((1, n, 6, n_cols))
-            kernels.run(tables, order, apply_minv, vel_b.reshape(1, n, 3), omega_b.reshape(1, n, 3),
-                        mat_eb.reshape(1, n, 3, 3), fctrl.reshape(1, n, 5), out)
-            return out.reshape(n, 6) if order == 0 else out.reshape(n, 6, n_cols)
+            out = np.empty((n, 6, n_cols))
+            kernels.run(tables, order, apply_minv, vel_b, omega_b, mat_eb, fctrl, out)  # (the reshapes in numba)
+            return out.reshape(n, 6) if order == 0 else out
         # (Plain Python below: at N ~ 100 the numpy helpers' ~1-2 µs per call would be a sizeable part of the cost.)
         args = [x if type(x) is np.ndarray and x.dtype == np.float64 else np.asarray(x, dtype=float)
                 for x in (vel_b, omega_b, mat_eb, fctrl)]
@@ -766,8 +765,7 @@ class InfanteDynamics:
         n = omega_b.shape[0]
         omega_out, vel_out = np.empty((n, 3)), np.empty((n, 3))
         kernels.run_held_input_rk4(tables, float(dt), f64(omega_b, float), f64(vel_free_b, float),
-                                   f64(vel_held_b, float), f64(mat_eb, float).reshape(1, n, 3, 3),
-                                   f64(fctrl, float).reshape(1, n, 5), omega_out, vel_out)
+                                   f64(vel_held_b, float), f64(mat_eb, float), f64(fctrl, float), omega_out, vel_out)
         return omega_out, vel_out
 
     def linear_acceleration(self, vel_b, omega_b, mat_eb, fctrl) -> np.ndarray:
