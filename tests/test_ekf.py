@@ -751,6 +751,18 @@ def test_numba_backend_rejects_wrongly_shaped_aiding_blocks():
     assert not ekf.diverged.any()
 
 
+def _three_cycles(model, result, n_runs):
+    """A numba-backend filter through three predict, update, reset cycles of ``model`` and ``result``: the filter
+    and, per cycle, the correction, P, the NIS and S."""
+    ekf = ErrorStateEKF(LAYOUT18, ins_P0(n_runs), backend="numba")
+    hist = []
+    for _ in range(3):
+        ekf.predict(model, DT)
+        stats = ekf.update(result)
+        hist.append((np.concatenate(list(ekf.reset().values()), axis=1), ekf.P.copy(), stats.nis, stats.S))
+    return ekf, hist
+
+
 @needs_numba
 def test_numba_broadcast_blocks_match_their_copies():
     """A block broadcast over the runs (stride 0: how the USBL and magnetometer sources hand over R, and some H) is
@@ -770,12 +782,7 @@ def test_numba_broadcast_blocks_match_their_copies():
         mdl = ErrorModel(F, model.G, model.psd)
         result = AidingResult(z=res.z, H={**res.H, "att": spread(res.H["att"], copy)}, R=spread(res.R, copy),
                               valid=res.valid, cross_cov={**res.cross_cov, "vel": spread(res.cross_cov["vel"], copy)})
-        ekf = ErrorStateEKF(LAYOUT18, ins_P0(n_runs), backend="numba")
-        hist = []
-        for _ in range(3):
-            ekf.predict(mdl, DT)
-            stats = ekf.update(result)
-            hist.append((np.concatenate(list(ekf.reset().values()), axis=1), ekf.P.copy(), stats.nis, stats.S))
+        ekf, hist = _three_cycles(mdl, result, n_runs)
         out.append(hist)
     for got, want in zip(*out):
         for a, b in zip(got, want):
@@ -828,12 +835,7 @@ def test_numba_blocks_of_any_dtype_and_layout_are_packed_as_they_come():
     out = {}
     for how in ("C float64", "as they come", "untypable"):
         mdl, result = variant(how)
-        ekf = ErrorStateEKF(LAYOUT18, ins_P0(n_runs), backend="numba")
-        hist = []
-        for _ in range(3):
-            ekf.predict(mdl, DT)
-            stats = ekf.update(result)
-            hist.append((np.concatenate(list(ekf.reset().values()), axis=1), ekf.P.copy(), stats.nis, stats.S))
+        ekf, hist = _three_cycles(mdl, result, n_runs)
         plans = (*ekf._predict_plans.values(), *ekf._update_plans.values())
         assert [plan._convert for plan in plans] == [how == "untypable"] * 2, how
         out[how] = hist

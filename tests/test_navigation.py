@@ -191,3 +191,8 @@ def test_the_record_columns_kernel_equals_the_numpy_reference():
             assert np.all((step | wrapped)[ok]), name
             assert np.all((a[ok] > -np.pi - 1e-6) & (a[ok] <= np.pi + 1e-6))
     assert got["pos_sd"][6, j, 0] == 0.0 and not np.signbit(got["vel_sd"][6, j, 1]) and np.isnan(got["att_sd"][6, j, 2])
+    records = [got[name] for name in COLUMN_ARRAYS]
+    with pytest.raises(ValueError, match="variances"):  # the kernel does not check bounds: shapes are checked first
+        write_columns(j, mats, ref, err["pos"], err["vel"], err["att"], var[:, :8], *records)
+    with pytest.raises(ValueError, match="column j"):
+        write_columns(n_out, mats, ref, err["pos"], err["vel"], err["att"], var, *records)

@@ -40,8 +40,16 @@ def write_columns(j, mat_eb, euler_ref, err_pos, err_vel, err_att, var, pos_err,
     (N, 3); ``euler_err`` the Euler angles' error of ``mat_eb (N, 3, 3)`` against ``euler_ref (3,)``; ``pos_sd,
     vel_sd, att_sd`` ``sqrt(max(var, 0))`` of the variances' first nine entries (``var (N, ≥ 9)``; ``np.maximum``'s
     rule: NaN stays NaN, −0 becomes +0). Each value is rounded to float32 as numpy's assignment rounds it: the bits
-    of ``navbench.simulation.navigation.write_columns_numpy``."""
-    for n in range(err_pos.shape[0]):
+    of ``navbench.simulation.navigation.write_columns_numpy``. Shapes are checked first (no bounds checks below)."""
+    n_runs = err_pos.shape[0]
+    if (err_pos.shape[1] != 3 or err_vel.shape[0] != n_runs or err_vel.shape[1] != 3 or err_att.shape[0] != n_runs
+            or err_att.shape[1] != 3 or var.shape[0] != n_runs or var.shape[1] < 9 or mat_eb.shape[0] != n_runs
+            or mat_eb.shape[1] != 3 or mat_eb.shape[2] != 3 or euler_ref.shape[0] != 3):
+        raise ValueError("write_columns: the errors, variances and attitudes are not (N, 3), (N, >= 9), (N, 3, 3)")
+    for rec in (pos_err, vel_err, att_err, euler_err, pos_sd, vel_sd, att_sd):
+        if rec.shape[0] != n_runs or not 0 <= j < rec.shape[1] or rec.shape[2] != 3:
+            raise ValueError("write_columns: a record is not (N, n_out, 3) with column j in it")
+    for n in range(n_runs):
         for c in range(3):
             pos_err[n, j, c] = err_pos[n, c]
             vel_err[n, j, c] = err_vel[n, c]
