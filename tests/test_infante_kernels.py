@@ -116,7 +116,7 @@ def test_the_one_point_per_run_fast_path_is_the_general_path():
         compiled._evaluate_compiled(*point, order=1)
     finally:
         infante_model._KERNELS[0].run = original
-    assert calls == [(9, 3)]  # the shortcut hands (N, 3) over (the kernel's one-point entry); the general (L, N, 3)
+    assert calls == [(9, 3)]  # the shortcut hands (N, 3) over (the one-point entry); the general path (L, N, 3)
 
 
 @pytest.mark.parametrize("level", [1, 3])
