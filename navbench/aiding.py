@@ -143,7 +143,8 @@ class SampledAidingSource(ABC):
                              f"n_rows = {self.n_rows}")
         cross_cov = rest[0] if rest else {}
         # Finiteness per run; an array shared by every run (no run axis) is checked once, before it is broadcast.
-        valid = valid.copy() if math.isfinite(z.sum()) else valid & _finite_runs(z)  # (see _finite_runs)
+        # (One sum tells the common, all-finite step, as _finite_runs; else the per-run test, without a second sum.)
+        valid = valid.copy() if math.isfinite(z.sum()) else valid & np.isfinite(z).all(axis=1)
         R, valid = self._checked(R, n, valid)
         H, cross_cov = dict(H), dict(cross_cov)
         for blocks in (H, cross_cov):

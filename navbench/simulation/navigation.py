@@ -389,7 +389,7 @@ class NavigationSystem:
                 src.correct({b: dx[b] for b, _ in src.extra_states}, ctx)
             if np.count_nonzero(estimator.diverged):  # (one test at the common step: no run has diverged)
                 newly = estimator.diverged & np.isnan(diverged_at)
-                diverged_at[newly] = k * self.dt
+                diverged_at[newly] = k * dt
             if j >= 0:
                 record(j, k)
 
@@ -421,7 +421,8 @@ def write_columns_numpy(arrays: dict[str, np.ndarray], j: int, mat_eb: np.ndarra
     """Column ``j`` of the :data:`COLUMN_ARRAYS`: the errors ``err["pos"|"vel"|"att"]`` (N, 3); the Euler angles'
     error ``angle_wrap(euler_from_mat(mat_eb) − euler_ref)``; the standard deviations ``sqrt(max(var, 0))`` of
     the variances' first nine entries (``var (N, ≥ 9)``, the layout's pos, vel, att). The reference of the compiled
-    :func:`navbench.simulation._record_kernels.write_columns` (the same bits)."""
+    :func:`navbench.simulation._record_kernels.write_columns` (the same float32 bits; the Euler errors to the
+    rounding of the C library's atan2 and asin against numpy's)."""
     arrays["pos_err"][:, j] = err["pos"]
     arrays["vel_err"][:, j] = err["vel"]
     arrays["att_err"][:, j] = err["att"]
