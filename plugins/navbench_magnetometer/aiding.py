@@ -20,6 +20,17 @@ from navbench.estimation import so3
 from navbench.protocols import RunSetup, StepContext
 
 TESLA_TO_NT = 1e9
+_F64 = np.dtype(np.float64)
+
+
+def _compiled_residual():
+    """:func:`navbench_magnetometer._kernels.residual`, or None without numba (then einsum: the same bits on AVX2
+    machines, to rounding elsewhere; the kernel's docstring)."""
+    try:
+        from navbench_magnetometer._kernels import residual
+    except ImportError:
+        return None
+    return residual
 
 
 class MagnetometerAiding(SampledAidingSource):
@@ -39,11 +50,18 @@ class MagnetometerAiding(SampledAidingSource):
         # Read-only constants: SampledAidingSource checks and broadcasts them once, not at every step.
         self.R.setflags(write=False)
         self.H_att.setflags(write=False)
+        self._kernel = _compiled_residual()
 
     def measurement(self, ctx: StepContext, values: Mapping[str, np.ndarray]) -> tuple:
         """``z = R̂ m_b − m_e`` (N, 3) nT, ``H`` {"att": −[m_e×]}, ``R = σ² I`` nT²."""
-        mag_b_nt = values["mag_b"] * TESLA_TO_NT
-        z = np.einsum("nij,nj->ni", ctx.nav.mat_eb, mag_b_nt) - self.field_e_nt
+        mat_eb, mag_b = ctx.nav.mat_eb, values["mag_b"]
+        n = mag_b.shape[0]
+        if (self._kernel is not None and mag_b.dtype is _F64 and mat_eb.dtype is _F64 and mag_b.shape == (n, 3)
+                and mat_eb.shape == (n, 3, 3)):  # (the kernel does not check bounds)
+            z = np.empty((n, 3))
+            self._kernel(mat_eb, mag_b, TESLA_TO_NT, self.field_e_nt, z)  # the numpy lines' bits, one call
+        else:
+            z = np.einsum("nij,nj->ni", mat_eb, mag_b * TESLA_TO_NT) - self.field_e_nt
         return z, {"att": self.H_att}, self.R
 
     def residual_at(self, ctx: StepContext, values: Mapping[str, np.ndarray], nav) -> np.ndarray:
