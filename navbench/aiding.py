@@ -58,12 +58,30 @@ def _run_axis(a: Any, n: int) -> np.ndarray:
     return np.broadcast_to(a, (n, *a.shape)) if a.ndim == 2 else a
 
 
+_F64 = np.dtype(np.float64)
+_ALL_FINITE: list = []  # [navbench._kernels.all_finite or None] once the numba import has been tried
+
+
+def _all_finite(a: np.ndarray) -> bool:
+    """Whether the array ``a`` is all finite, the common step's answer, in one compiled call for a float64 array
+    (:func:`navbench._kernels.all_finite`); otherwise, or without numba, by its sum: a NaN or inf entry makes the sum
+    non-finite, and finite entries whose sum overflows (numpy then warns) answer ``False`` too, so a caller takes
+    its per-run test then."""
+    if not _ALL_FINITE:
+        try:
+            from navbench._kernels import all_finite
+        except ImportError:
+            all_finite = None
+        _ALL_FINITE.append(all_finite)
+    if _ALL_FINITE[0] is not None and type(a) is np.ndarray and a.dtype is _F64:
+        return _ALL_FINITE[0](a)
+    return math.isfinite(a.sum())
+
+
 def _finite_runs(a: np.ndarray) -> np.ndarray:
     """(N,) bool (a new array): the runs whose ``(N, ...)`` entries are all finite. An array that is all finite
-    (the common step) is told by its sum, one reduction: a NaN or inf entry makes the sum non-finite, and a sum that
-    overflows (numpy then warns) takes the per-run test (1.6 µs against 2.9 on a few runs, as often as a source has
-    a sample)."""
-    if math.isfinite(a.sum()):
+    (the common step) is told by :func:`_all_finite`; otherwise the per-run test."""
+    if _all_finite(a):
         return np.ones(a.shape[0], bool)
     return np.isfinite(a).reshape(a.shape[0], -1).all(axis=1)
 
@@ -143,8 +161,8 @@ class SampledAidingSource(ABC):
                              f"n_rows = {self.n_rows}")
         cross_cov = rest[0] if rest else {}
         # Finiteness per run; an array shared by every run (no run axis) is checked once, before it is broadcast.
-        # (One sum tells the common, all-finite step, as _finite_runs; else the per-run test, without a second sum.)
-        valid = valid.copy() if math.isfinite(z.sum()) else valid & np.isfinite(z).all(axis=1)
+        # (One call tells the common, all-finite step, as in _finite_runs; else the per-run test.)
+        valid = valid.copy() if _all_finite(z) else valid & np.isfinite(z).all(axis=1)
         R, valid = self._checked(R, n, valid)
         H, cross_cov = dict(H), dict(cross_cov)
         for blocks in (H, cross_cov):

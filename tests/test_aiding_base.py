@@ -129,10 +129,18 @@ def test_invalid_runs_are_masked_and_finite():
 
 
 @pytest.mark.filterwarnings("ignore:overflow encountered in reduce:RuntimeWarning")  # numpy's, on the overflowing sum
-def test_finite_entries_whose_sum_overflows_stay_valid():
-    """All-finite residuals and blocks are told by one sum (``_finite_runs``); entries near the float64 maximum make
-    that sum overflow to inf while every entry is finite: those runs must stay valid (the per-run test decides),
-    and an inf entry next to them must still make its own run invalid."""
+@pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "sum"])
+def test_finite_entries_whose_sum_overflows_stay_valid(compiled, monkeypatch):
+    """All-finite residuals and blocks are told by one call (``_all_finite``: compiled, or by one sum without
+    numba); entries near the float64 maximum make a sum overflow to inf while every entry is finite: those runs must
+    stay valid (the per-run test decides), and an inf entry next to them must still make its own run invalid."""
+    from navbench import aiding
+
+    if compiled:
+        pytest.importorskip("numba")
+        aiding._all_finite(np.zeros(1))  # (the kernel loaded)
+    else:
+        monkeypatch.setattr(aiding, "_ALL_FINITE", [None])
     big = np.finfo(float).max / 2
 
     class Huge(ToyAiding):
@@ -354,3 +362,20 @@ def test_sample_at_is_searchsorted_within_the_tolerance(dtype):
     assert sum(g is not None for g in got) >= 3 * len(times)  # the samples and the within-tolerance neighbours
     data.time_s = times + dtype(100.0)
     assert data.sample_at(float(times[0])) is None and data.sample_at(float(data.time_s[0])) == 0
+
+
+@pytest.mark.parametrize("shape", [(1, 3), (7, 2), (5, 4, 3), (40,)])
+def test_all_finite_matches_numpy_on_every_layout(shape):
+    """The compiled test against ``np.isfinite(a).all()``: clean arrays, a NaN / inf / −inf at random places,
+    strided and transposed views, float32 and int arrays (the sum path), each with the same answer."""
+    from navbench.aiding import _all_finite
+
+    pytest.importorskip("numba")
+    rng = np.random.default_rng(len(shape))
+    for trial in range(12):
+        a = rng.standard_normal(shape) * 1e3
+        if trial % 4:
+            a.flat[rng.integers(a.size)] = (np.nan, np.inf, -np.inf)[trial % 3]
+        for view in (a, a[::2], a.T, a.astype(np.float32), np.ascontiguousarray(a.T)):
+            assert _all_finite(view) is bool(np.isfinite(view).all()), (trial, view.dtype, view.strides)
+    assert _all_finite(np.arange(6).reshape(2, 3)) is True
