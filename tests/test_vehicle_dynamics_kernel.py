@@ -48,18 +48,23 @@ def test_compiled_propagation_equals_the_numpy_reference(params):
     """``propagate`` with the compiled pieces (the plant's one-call RK4, the F-row kernel) against the numpy
     reference (``backend = "numpy"``: four ``accelerations`` calls, batched matmuls), over a few steps from the same
     start: ω̂ and the VD velocity bit for bit (the same plant evaluations in the same order), the F rows to the
-    rounding of their 3-term sums (entries up to ~10 s⁻¹·m/s; a wrong term is O(1))."""
+    rounding of their 3-term sums (entries up to ~10 s⁻¹·m/s; a wrong term is O(1)); ``correct`` (a non-zero δω̂,
+    a strided block as the filter hands it) and the next RK4 start point it keeps, bit for bit."""
     kit = make_context(n_runs=7, duration_s=6.0)
     k0 = 50
+    rng = np.random.default_rng(5)
     sources = {b: VehicleDynamicsAiding(setup=kit.setup(), **params, backend=b) for b in ("numpy", "numba")}
     for src in sources.values():
         src.initial_covariance(kit.step_context(k0 - 1, _layout_of(src)).nav)
     for k in range(k0, k0 + 3):
         models = {}
+        dx = rng.standard_normal((kit.n_runs, 8)) * 1e-4  # the columns of the extra blocks, as the reset's views
         for b, src in sources.items():
             ctx = kit.step_context(k, _layout_of(src))
             models[b] = src.propagate(ctx)
-            src.correct({name: np.zeros((kit.n_runs, size)) for name, size in src.extra_states}, ctx)
+            src.correct({"omega": dx[:, :3], "current": dx[:, 3:5]}, ctx)
+        for got, want in zip(sources["numba"]._point, sources["numpy"]._point):
+            np.testing.assert_array_equal(got, want)
         ref, com = models["numpy"], models["numba"]
         np.testing.assert_array_equal(sources["numba"].omega_b, sources["numpy"].omega_b)
         np.testing.assert_array_equal(sources["numba"].vel_vd_b, sources["numpy"].vel_vd_b)
@@ -135,17 +140,28 @@ def test_a_run_with_a_non_finite_residual_is_invalid_and_masked(backend):
 
 
 @pytest.mark.parametrize("n", [1, 7, 150])
-def test_to_body_has_einsums_bits(n):
-    """The rotation kernel against the einsum it stands for, bit for bit (the VD source relies on it: its results did
-    not change when it came in), on random matrices and vectors spanning six decades."""
-    from navbench_vehicle_dynamics._kernels import to_body
+def test_the_body_frame_kernels_have_the_numpy_lines_bits(n):
+    """The rotation kernels against the numpy lines they stand for, bit for bit (the VD source relies on it: its
+    results did not change when they came in), on random matrices and vectors spanning six decades:
+    ``relative_to_body`` against ``einsum("nji,nj->ni", R̂, v̂_e − Eĉ)``; ``correct_point`` against ``ω̂ − δω̂``
+    (δω̂ a strided column block, as the filter's reset hands it), ``v̂_e − Eĉ``, that einsum and a copy of R̂."""
+    from navbench_vehicle_dynamics._kernels import correct_point, relative_to_body
 
     rng = np.random.default_rng(n)
-    mat = rng.standard_normal((n, 3, 3)) * 10.0 ** rng.integers(-3, 3, (n, 3, 3))
-    vec = rng.standard_normal((n, 3)) * 10.0 ** rng.integers(-3, 3, (n, 3))
+
+    def spread(*shape):
+        return rng.standard_normal(shape) * 10.0 ** rng.integers(-3, 3, shape)
+
+    mat, vel, current, omega = spread(n, 3, 3), spread(n, 3), spread(n, 3), spread(n, 3)
+    d_omega = spread(n, 21)[:, 18:]
     out = np.empty((n, 3))
-    to_body(mat, vec, out)
-    assert np.array_equal(out, np.einsum("nji,nj->ni", mat, vec))
+    relative_to_body(mat, vel, current, out)
+    body = np.einsum("nji,nj->ni", mat, vel - current)
+    assert np.array_equal(out, body)
+    outs = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3, 3))
+    correct_point(omega, d_omega, vel, current, mat, *outs)
+    for got, want in zip(outs, (omega - d_omega, body, vel - current, mat)):
+        assert np.array_equal(got, want)
 
 
 def test_the_extra_states_noise_blocks_are_shared_read_only_constants():
@@ -162,3 +178,24 @@ def test_the_extra_states_noise_blocks_are_shared_read_only_constants():
     for block in (*late.G.values(), *late.psd.values()):
         assert not block.flags.writeable
     np.testing.assert_array_equal(late.G[("omega", "vd_omega_model")], np.eye(3))
+
+
+def test_the_residual_kernel_tells_whether_z_is_all_finite():
+    """The kernel's return value (the source skips its own finite test when it is True) against ``np.isfinite`` of
+    the z it wrote: True on clean inputs, False when one run's velocity is NaN or its specific force inf."""
+    kit = make_context(n_runs=4, duration_s=4.0)
+    src = VehicleDynamicsAiding(setup=kit.setup(), backend="numba")
+    layout = _layout_of(src)
+    src.initial_covariance(kit.step_context(59, layout).nav)
+    ctx = kit.step_context(60, layout)
+    src.propagate(ctx)
+    jac = src._jac
+    for bad in (None, ("vel_e", np.nan), ("force", np.inf)):
+        vel_e, force = ctx.nav.vel_e.copy(), ctx.imu.specific_force_b.copy()
+        if bad is not None:
+            (vel_e if bad[0] == "vel_e" else force)[1, 2] = bad[1]
+        z, h, r, m = np.empty((4, 6)), np.empty((5, 4, 6, 3)), np.empty((4, 6, 6)), np.empty((2, 4, 3, 6))
+        finite = src._residual_kernel(ctx.nav.mat_eb, vel_e, src.current_e, ctx.imu.omega_b, force, src.gravity_e,
+                                      src.omega_b, src._f_v, jac["vv"], jac["vR"], jac["vw"], src.q_acc, src.q_gyro,
+                                      src.dt, src.accel_model_var, True, z, *h, r, *m)
+        assert finite is bool(np.isfinite(z).all()) and finite is (bad is None)

@@ -1,6 +1,7 @@
 """Compiled kernels of the embedded vehicle-dynamics source: its residual (the paper's filter, without a current
-state), its extra state's F rows (:func:`omega_rows`; the RK4 of ω̂ is the plant's, ``Plant.held_input_rk4``) and
-the rotation into the body frame (:func:`to_body`).
+state), its extra state's F rows (:func:`omega_rows`; the RK4 of ω̂ is the plant's, ``Plant.held_input_rk4``), the
+water-relative velocity in the body frame (:func:`relative_to_body`) and the correction with the next RK4 start point
+(:func:`correct_point`).
 
 :func:`residual` is :meth:`navbench_vehicle_dynamics.VehicleDynamicsAiding.residual`'s numpy formulas written per
 run in scalar code: z, H, R and the cross-covariance M for all runs in one call instead of some forty batched 3x3
@@ -9,6 +10,8 @@ operations. The sums run in index order where numpy's matmul / einsum may not, s
 """
 
 from __future__ import annotations
+
+import math
 
 from numba import njit
 
@@ -20,8 +23,10 @@ def residual(mat_eb, vel_e, current_e, omega_imu, force_b, gravity_e, omega_hat,
              q_gyro, dt, model_var, cross_covariance, z, h_vel, h_att, h_bias_acc, h_bias_gyro, h_omega, r, m_vel,
              m_att):
     """The residual rows ``[ω_imu − ω̂ ; f_v − v̂̇_r]`` (N, 6) and their H blocks (N, 6, 3), R (N, 6, 6), M blocks
-    ``vel, att`` (N, 3, 6) (zeros without ``cross_covariance``), written into the given arrays."""
+    ``vel, att`` (N, 3, 6) (zeros without ``cross_covariance``), written into the given arrays. Returns whether
+    every entry of z is finite (the common step: the caller then needs no test of its own)."""
     s_a, s_g = q_acc / dt, q_gyro / dt
+    z_finite = True
     for n in range(mat_eb.shape[0]):
         rel = (vel_e[n, 0] - current_e[n, 0], vel_e[n, 1] - current_e[n, 1], vel_e[n, 2] - current_e[n, 2])
         # v̂_r = R̂ᵀ(v̂_e − Eĉ), R̂ᵀg
@@ -42,6 +47,8 @@ def residual(mat_eb, vel_e, current_e, omega_imu, force_b, gravity_e, omega_hat,
         z[n, 3] = f_v[n, 0] - vd0
         z[n, 4] = f_v[n, 1] - vd1
         z[n, 5] = f_v[n, 2] - vd2
+        for i in range(6):
+            z_finite = z_finite and math.isfinite(z[n, i])
         sv = ((0.0, -vb2, vb1), (vb2, 0.0, -vb0), (-vb1, vb0, 0.0))  # [v̂_r×]
         sw = ((0.0, -w2, w1), (w2, 0.0, -w0), (-w1, w0, 0.0))  # [ω×]
         srel = ((0.0, -rel[2], rel[1]), (rel[2], 0.0, -rel[0]), (-rel[1], rel[0], 0.0))  # [(v̂_e − Eĉ)×]
@@ -88,6 +95,7 @@ def residual(mat_eb, vel_e, current_e, omega_imu, force_b, gravity_e, omega_hat,
                     m_vel[n, i, 3 + j] = -q_acc * mat_eb[n, i, j]
                     m_att[n, i, j] = q_gyro * mat_eb[n, i, j]
                     m_att[n, i, 3 + j] = q_gyro * rsv
+    return z_finite
 
 
 @njit(**_JIT)
@@ -109,10 +117,27 @@ def omega_rows(j_wv, j_wr, mat_eb, rel_e, f_wv, f_watt):
 
 
 @njit(**_JIT)
-def to_body(mat_eb, vec_e, out):
-    """``out = R̂ᵀ v`` (N, 3) for R̂ = mat_eb (N, 3, 3), v = vec_e (N, 3): ``np.einsum("nji,nj->ni", R̂, v)`` in one
-    call (~0.9 µs instead of ~3 at a few runs), with its bits: the 3-term sums in index order, as einsum sums this
-    contraction (``tests/test_vehicle_dynamics_kernel.py`` holds the two equal)."""
+def relative_to_body(mat_eb, vel_e, current_e, out):
+    """``out = R̂ᵀ(v̂_e − Eĉ)`` (N, 3) for R̂ = mat_eb (N, 3, 3), v̂_e = vel_e and Eĉ = current_e (N, 3):
+    ``np.einsum("nji,nj->ni", R̂, v̂_e − Eĉ)`` in one call, with its bits (the subtraction as numpy's, the 3-term sums
+    in index order, as einsum sums this contraction; ``tests/test_vehicle_dynamics_kernel.py`` holds the two equal)."""
+    for n in range(mat_eb.shape[0]):
+        r0, r1, r2 = vel_e[n, 0] - current_e[n, 0], vel_e[n, 1] - current_e[n, 1], vel_e[n, 2] - current_e[n, 2]
+        for i in range(3):
+            out[n, i] = mat_eb[n, 0, i] * r0 + mat_eb[n, 1, i] * r1 + mat_eb[n, 2, i] * r2
+
+
+@njit(**_JIT)
+def correct_point(omega_b, d_omega, vel_e, current_e, mat_eb, omega_out, vel_r_out, rel_out, mat_out):
+    """The source's correction and its next RK4 start point in one call: ``ω̂ − δω̂`` into ``omega_out``,
+    ``v̂_e − Eĉ`` into ``rel_out``, ``R̂ᵀ(v̂_e − Eĉ)`` into ``vel_r_out`` (as :func:`relative_to_body`) and a copy of
+    R̂ into ``mat_out``; (N, 3) each, R̂ (N, 3, 3); ``d_omega`` any strides (a column block of the filter's reset)."""
     for n in range(mat_eb.shape[0]):
         for i in range(3):
-            out[n, i] = mat_eb[n, 0, i] * vec_e[n, 0] + mat_eb[n, 1, i] * vec_e[n, 1] + mat_eb[n, 2, i] * vec_e[n, 2]
+            omega_out[n, i] = omega_b[n, i] - d_omega[n, i]
+            rel_out[n, i] = vel_e[n, i] - current_e[n, i]
+            for j in range(3):
+                mat_out[n, i, j] = mat_eb[n, i, j]
+        r0, r1, r2 = rel_out[n, 0], rel_out[n, 1], rel_out[n, 2]
+        for i in range(3):
+            vel_r_out[n, i] = mat_eb[n, 0, i] * r0 + mat_eb[n, 1, i] * r1 + mat_eb[n, 2, i] * r2

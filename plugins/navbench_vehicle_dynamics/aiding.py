@@ -38,8 +38,6 @@ a-posteriori point, a difference of one correction).
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from navbench.errors import ConfigError
@@ -105,6 +103,7 @@ INFLATED_OMEGA_MODEL_PSD = OMEGA_PSD_PER_ACCEL_VAR * INFLATED_ACCEL_MODEL_SD_MPS
 
 #: Horizontal current (north, east) into e: ``c_e = E c``.
 _E_HORIZONTAL = np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])
+_F64 = np.dtype(np.float64)
 
 
 class VehicleDynamicsAiding:
@@ -172,7 +171,8 @@ class VehicleDynamicsAiding:
         #: variant always takes the numpy path).
         self._residual_kernel = _compiled("residual") if backend != "numpy" else None
         self._omega_rows_kernel = _compiled("omega_rows") if backend != "numpy" else None
-        self._to_body_kernel = _compiled("to_body") if backend != "numpy" else None
+        self._to_body_kernel = _compiled("relative_to_body") if backend != "numpy" else None
+        self._correct_kernel = _compiled("correct_point") if backend != "numpy" else None
         if backend == "numba" and self._residual_kernel is None:
             raise ConfigError("aiding.vehicle_dynamics.backend = 'numba': numba does not import here; use 'numpy'")
         setup.sensor(actuators, needed_by="aiding vehicle_dynamics (measured f_ctrl)")
@@ -243,11 +243,12 @@ class VehicleDynamicsAiding:
     def _vel_rel_b(self, nav: NavState, vel_rel_e: np.ndarray | None = None) -> np.ndarray:
         """``v̂_r = R̂ᵀ(v̂_e − E ĉ)`` (N, 3): the water-relative body velocity the model sees (v̂_b without current);
         ``vel_rel_e``: ``v̂_e − E ĉ`` when the caller has it."""
-        rel = nav.vel_e - self.current_e if vel_rel_e is None else vel_rel_e
-        if self._to_body_kernel is not None and nav.mat_eb.dtype == np.float64:
-            out = np.empty(rel.shape)
-            self._to_body_kernel(nav.mat_eb, rel, out)  # einsum's bits, fewer µs
+        if (vel_rel_e is None and self._to_body_kernel is not None and nav.mat_eb.dtype is _F64
+                and nav.vel_e.dtype is _F64):
+            out = np.empty((nav.mat_eb.shape[0], 3))
+            self._to_body_kernel(nav.mat_eb, nav.vel_e, self.current_e, out)  # einsum's bits, one call
             return out
+        rel = nav.vel_e - self.current_e if vel_rel_e is None else vel_rel_e
         return np.einsum("nji,nj->ni", nav.mat_eb, rel)
 
     def _fctrl(self, ctx: StepContext) -> np.ndarray:
@@ -386,26 +387,34 @@ class VehicleDynamicsAiding:
         f64 = np.ascontiguousarray
         # (The Jacobian blocks as they are: float64 views into the plant's one array, not contiguous; the kernel reads
         # them strided instead of three copies per step.)
-        self._residual_kernel(
+        finite = self._residual_kernel(
             f64(nav.mat_eb, float), f64(nav.vel_e, float), self.current_e, f64(imu.omega_b, float),
             f64(imu.specific_force_b, float), self.gravity_e, f64(self.omega_b, float), f64(self._f_v, float),
             np.asarray(jac["vv"], float), np.asarray(jac["vR"], float), np.asarray(jac["vw"], float), self.q_acc,
             self.q_gyro, self.dt, model_var, self.cross_covariance, z, H["vel"], H["att"], H["bias_acc"],
             H["bias_gyro"], H["omega"], R, m_vel, m_att)
-        # All finite (the common step) told by one sum: a NaN or inf entry makes it non-finite (an overflowing sum
-        # takes the per-run test), 1.6 µs against 2.9 on a few runs.
-        finite = math.isfinite(z.sum())
+        # (The kernel tells whether z is all finite, the common step: no reduction here, ~4 µs of a step at a few
+        # runs, where a numpy reduction among the loop's other calls costs more than its µs alone.)
         valid = self._fctrl_fresh.copy() if finite else self._fctrl_fresh & np.isfinite(z).all(axis=1)
         if np.count_nonzero(valid) != n:  # (z is this call's own array: at the common step it goes on as it is)
             z = np.where(valid[:, None], z, 0.0)
         return AidingResult(z=z, H=H, R=R, valid=valid, cross_cov=cross)
 
     def correct(self, dx: dict[str, np.ndarray], ctx: StepContext) -> None:
-        self.omega_b = self.omega_b - dx["omega"]
         if self.estimate_current:
             self.current_e = self.current_e - dx["current"] @ _E_HORIZONTAL.T
-        vel_rel_e = ctx.nav.vel_e - self.current_e
-        self._point = (self._vel_rel_b(ctx.nav, vel_rel_e), ctx.nav.mat_eb.copy(), vel_rel_e)
+        nav, d_omega = ctx.nav, dx["omega"]
+        if (self._correct_kernel is not None and d_omega.dtype is _F64 and nav.vel_e.dtype is _F64
+                and nav.mat_eb.dtype is _F64):
+            # The numpy lines below in one call (their bits): ~10 numpy calls a step fewer.
+            n = nav.mat_eb.shape[0]
+            omega, vel_r, rel, mat = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3, 3))
+            self._correct_kernel(self.omega_b, d_omega, nav.vel_e, self.current_e, nav.mat_eb, omega, vel_r, rel, mat)
+            self.omega_b, self._point = omega, (vel_r, mat, rel)
+            return
+        self.omega_b = self.omega_b - d_omega
+        vel_rel_e = nav.vel_e - self.current_e
+        self._point = (self._vel_rel_b(nav, vel_rel_e), nav.mat_eb.copy(), vel_rel_e)
 
     # -- outputs -------------------------------------------------------------------------------------------------------
     def error_against_truth(self, truth: Truth, index: int) -> dict[str, np.ndarray]:
@@ -435,7 +444,7 @@ _NO_CROSS = np.zeros((1, 3, 6))  # the kernel's M arguments when the cross-covar
 
 def _compiled(name: str):
     """The compiled kernel ``name`` of :mod:`navbench_vehicle_dynamics._kernels` (``residual``, ``omega_rows``: the
-    extra state's F rows, ``to_body``), or None without numba."""
+    extra state's F rows, ``relative_to_body``, ``correct_point``), or None without numba."""
     try:
         from navbench_vehicle_dynamics import _kernels
     except ImportError:
