@@ -224,10 +224,22 @@ def _compiled(name: str):
     return getattr(_kernels, name)
 
 
+_F64 = np.dtype(np.float64)
+
+
+def _writable_f64(a) -> bool:
+    """Whether ``a`` is a C-contiguous, writable float64 ndarray."""
+    if type(a) is not np.ndarray or a.dtype is not _F64:  # (`is`: numpy's float64 dtype is a singleton)
+        return False
+    flags = a.flags
+    return flags.c_contiguous and flags.writeable
+
+
 def _in_place_ok(nav: NavState) -> bool:
-    """The compiled correction writes the state's arrays in place: they must be C-contiguous float64 and writable."""
-    return all(type(a) is np.ndarray and a.dtype == np.float64 and a.flags.c_contiguous and a.flags.writeable
-               for a in (nav.pos_e, nav.vel_e, nav.mat_eb, nav.bias_acc_b, nav.bias_gyro_b))
+    """The compiled correction writes the state's arrays in place: they must be C-contiguous float64 and writable.
+    (Five calls in a row, not a generator over them: this runs at every filter step.)"""
+    return (_writable_f64(nav.pos_e) and _writable_f64(nav.vel_e) and _writable_f64(nav.mat_eb)
+            and _writable_f64(nav.bias_acc_b) and _writable_f64(nav.bias_gyro_b))
 
 
 def _exp_so3_rows(phi: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
