@@ -201,3 +201,25 @@ def test_plant_jacobians_uses_the_analytic_path_and_agrees_with_its_fallback():
         # eps |f|/h ~ 1e-11; 1e-6 of the block's largest entry.
         np.testing.assert_allclose(fast[key], slow[key], rtol=0, atol=1e-6 * np.abs(slow[key]).max() + 1e-12,
                                    err_msg=key)
+
+
+def test_plant_linearization_is_the_analytic_rows_or_the_stacked_differences():
+    """What the VD source keeps: the analytic method's row-stacked arrays themselves (views of its one output, not
+    copies), and without one the central-difference blocks of :func:`plant_jacobians` stacked [f_v; f_ω] rows."""
+    from navbench_vehicle_dynamics.aiding import plant_linearization
+
+    plant = _plant(3, level=1, seed=8)
+    vel, omega, mat, fctrl = _cruise(3, seed=8)
+    f_v, rows = plant_linearization(plant, vel, omega, mat, fctrl)
+    g_v, _, jac = plant.accelerations_and_jacobians(vel, omega, mat, fctrl)
+    assert set(rows) == {"vel", "omega", "att"}
+    for key in rows:
+        np.testing.assert_array_equal(rows[key], jac[key])
+    np.testing.assert_array_equal(f_v, g_v)
+    s_v, slow = plant_linearization(_FiniteDifferenceOnly(plant), vel, omega, mat, fctrl)
+    _, _, blocks = plant_jacobians(_FiniteDifferenceOnly(plant), vel, omega, mat, fctrl)
+    np.testing.assert_allclose(s_v, f_v, rtol=1e-13, atol=1e-14)
+    for wrt, key in (("v", "vel"), ("w", "omega"), ("R", "att")):
+        assert slow[key].shape == (3, 6, 3)
+        np.testing.assert_array_equal(slow[key][:, :3], blocks["v" + wrt])
+        np.testing.assert_array_equal(slow[key][:, 3:], blocks["w" + wrt])

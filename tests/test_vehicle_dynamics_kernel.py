@@ -196,6 +196,6 @@ def test_the_residual_kernel_tells_whether_z_is_all_finite():
             (vel_e if bad[0] == "vel_e" else force)[1, 2] = bad[1]
         z, h, r, m = np.empty((4, 6)), np.empty((5, 4, 6, 3)), np.empty((4, 6, 6)), np.empty((2, 4, 3, 6))
         finite = src._residual_kernel(ctx.nav.mat_eb, vel_e, src.current_e, ctx.imu.omega_b, force, src.gravity_e,
-                                      src.omega_b, src._f_v, jac["vv"], jac["vR"], jac["vw"], src.q_acc, src.q_gyro,
-                                      src.dt, src.accel_model_var, True, z, *h, r, *m)
+                                      src.omega_b, src._f_v, jac["vel"], jac["att"], jac["omega"], src.q_acc,
+                                      src.q_gyro, src.dt, src.accel_model_var, True, z, *h, r, *m)
         assert finite is bool(np.isfinite(z).all()) and finite is (bad is None)

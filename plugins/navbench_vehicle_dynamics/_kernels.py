@@ -23,7 +23,8 @@ def residual(mat_eb, vel_e, current_e, omega_imu, force_b, gravity_e, omega_hat,
              q_gyro, dt, model_var, cross_covariance, z, h_vel, h_att, h_bias_acc, h_bias_gyro, h_omega, r, m_vel,
              m_att):
     """The residual rows ``[ω_imu − ω̂ ; f_v − v̂̇_r]`` (N, 6) and their H blocks (N, 6, 3), R (N, 6, 6), M blocks
-    ``vel, att`` (N, 3, 6) (zeros without ``cross_covariance``), written into the given arrays. Returns whether
+    ``vel, att`` (N, 3, 6) (zeros without ``cross_covariance``), written into the given arrays. ``j_vv, j_vr, j_vw``:
+    the plant's Jacobians w.r.t. v, R, ω, ``(N, 3 or 6, 3)`` (any strides): their rows 0–2 (f_v's). Returns whether
     every entry of z is finite (the common step: the caller then needs no test of its own)."""
     s_a, s_g = q_acc / dt, q_gyro / dt
     z_finite = True
@@ -99,21 +100,22 @@ def residual(mat_eb, vel_e, current_e, omega_imu, force_b, gravity_e, omega_hat,
 
 
 @njit(**_JIT)
-def omega_rows(j_wv, j_wr, mat_eb, rel_e, f_wv, f_watt):
+def omega_rows(j_v, j_r, mat_eb, rel_e, f_wv, f_watt):
     """The extra state's F rows (eq. 17) into ``f_wv, f_watt`` (N, 3, 3): ``F_ωv = J_ωv R̂ᵀ`` and ``F_ωλ = F_ωv
-    [rel_e×] + J_ωR``, with J (N, 3, 3) (any strides), R̂ = mat_eb (N, 3, 3), rel_e = v̂_e − Eĉ (N, 3); the products
-    in the numpy formula's grouping ``(J_ωv R̂ᵀ)[rel×]``, each 3-term sum in index order."""
+    [rel_e×] + J_ωR``, with J_ωv, J_ωR rows 3–5 of the plant's row-stacked ``[f_v; f_ω]`` Jacobians ``j_v, j_r``
+    (N, 6, 3) (any strides), R̂ = mat_eb (N, 3, 3), rel_e = v̂_e − Eĉ (N, 3); the products in the numpy formula's
+    grouping ``(J_ωv R̂ᵀ)[rel×]``, each 3-term sum in index order."""
     for n in range(mat_eb.shape[0]):
         sr = ((0.0, -rel_e[n, 2], rel_e[n, 1]), (rel_e[n, 2], 0.0, -rel_e[n, 0]),
               (-rel_e[n, 1], rel_e[n, 0], 0.0))  # fmt: skip
         for i in range(3):
             for j in range(3):
-                f_wv[n, i, j] = j_wv[n, i, 0] * mat_eb[n, j, 0] + j_wv[n, i, 1] * mat_eb[n, j, 1] \
-                    + j_wv[n, i, 2] * mat_eb[n, j, 2]
+                f_wv[n, i, j] = j_v[n, 3 + i, 0] * mat_eb[n, j, 0] + j_v[n, 3 + i, 1] * mat_eb[n, j, 1] \
+                    + j_v[n, 3 + i, 2] * mat_eb[n, j, 2]
         for i in range(3):
             for j in range(3):
                 f_watt[n, i, j] = (f_wv[n, i, 0] * sr[0][j] + f_wv[n, i, 1] * sr[1][j] + f_wv[n, i, 2] * sr[2][j]
-                                   + j_wr[n, i, j])  # fmt: skip
+                                   + j_r[n, 3 + i, j])  # fmt: skip
 
 
 @njit(**_JIT)

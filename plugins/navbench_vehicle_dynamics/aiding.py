@@ -88,6 +88,20 @@ def plant_jacobians(plant, vel_b, omega_b, mat_eb, fctrl):
     return f_v, f_w, jac
 
 
+def plant_linearization(plant, vel_b, omega_b, mat_eb, fctrl):
+    """``f_v`` (N, 3) and the Jacobians of ``[f_v; f_ω]`` as the plant's analytic method gives them, row-stacked:
+    ``{"vel", "omega", "att"}: (N, 6, 3)`` (rows 0–2 f_v's, 3–5 f_ω's; attitude as :func:`plant_jacobians`). What the
+    source keeps at every step: the analytic path's arrays as they come (no six block views a step), the 18 central
+    differences of :func:`plant_jacobians` stacked where the plant has no analytic method."""
+    analytic = getattr(plant, "accelerations_and_jacobians", None)
+    if analytic is not None:
+        f_v, _, jac = analytic(vel_b, omega_b, mat_eb, fctrl)
+        return f_v, jac
+    f_v, _, blocks = plant_jacobians(plant, vel_b, omega_b, mat_eb, fctrl)
+    return f_v, {key: np.concatenate([blocks["v" + wrt], blocks["w" + wrt]], axis=1)
+                 for wrt, key in (("v", "vel"), ("w", "omega"), ("R", "att"))}
+
+
 #: The model-error noise is one family with one scale s: R sd of z_v's model error ``accel_model_sd_mps2 = s`` (m/s²)
 #: and the PSD of ω̂'s model error ``omega_model_psd = OMEGA_PSD_PER_ACCEL_VAR · s²`` ((rad/s²)²/Hz). The ratio is the
 #: one docs/decisions.md derives for the current's effect (a 0.055 m/s² z_v bias beside a 0.02 rad/s² ω̇ bias).
@@ -276,8 +290,8 @@ class VehicleDynamicsAiding:
         vel_b0, mat0, rows_vel_e = self._point  # water-relative body velocity, attitude, v̂_e − Eĉ (a posteriori)
         fctrl = self._fctrl(ctx)
         if self._jac is None:  # first step: linearise at the start point
-            self._f_v, _, self._jac = plant_jacobians(self.plant, vel_b0, self.omega_b, mat0, fctrl)
-        jac, rows_mat = self._jac, mat0
+            self._f_v, self._jac = plant_linearization(self.plant, vel_b0, self.omega_b, mat0, fctrl)
+        jac, rows_mat = self._jac, mat0  # jac: (N, 6, 3) rows [f_v; f_ω] (plant_linearization)
         # RK4 of the perturbed model over the step: ω̂ (used by the filter) and the VD-only velocity (diagnostic); in
         # one compiled call where the plant offers it (same bits as _rk4 on that plant's backend).
         rk4 = self._held_input_rk4 or self._rk4
@@ -285,19 +299,19 @@ class VehicleDynamicsAiding:
         if self._omega_rows_kernel is not None:
             n = rows_mat.shape[0]
             f_wv, f_watt = np.empty((n, 3, 3)), np.empty((n, 3, 3))
-            self._omega_rows_kernel(jac["wv"], jac["wR"], rows_mat, rows_vel_e, f_wv, f_watt)
+            self._omega_rows_kernel(jac["vel"], jac["att"], rows_mat, rows_vel_e, f_wv, f_watt)
         else:
             mat_be = np.swapaxes(rows_mat, 1, 2)
-            f_wv = jac["wv"] @ mat_be
-            f_watt = f_wv @ so3.skew(rows_vel_e) + jac["wR"]
-        F = {("omega", "omega"): jac["ww"], ("omega", "vel"): f_wv, ("omega", "att"): f_watt}
+            f_wv = jac["vel"][:, 3:] @ mat_be
+            f_watt = f_wv @ so3.skew(rows_vel_e) + jac["att"][:, 3:]
+        F = {("omega", "omega"): jac["omega"][:, 3:], ("omega", "vel"): f_wv, ("omega", "att"): f_watt}
         if self.estimate_current:
             F[("omega", "current")] = -f_wv @ _E_HORIZONTAL
         G, psd_steady, psd_settling = self._noise_model
         psd = psd_settling if ctx.time_s < self.settle_s else psd_steady
         # Linearise at the new a-priori estimate, for this step's residual and next step's F rows.
         vel_r = self._vel_rel_b(ctx.nav)
-        self._f_v, _, self._jac = plant_jacobians(self.plant, vel_r, self.omega_b, ctx.nav.mat_eb, fctrl)
+        self._f_v, self._jac = plant_linearization(self.plant, vel_r, self.omega_b, ctx.nav.mat_eb, fctrl)
         return ErrorModel(F=F, G=dict(G), psd=dict(psd))  # (copies: a caller may add to its dicts)
 
     def _rk4(self, omega, vel_vd, vel_b, mat, fctrl, dt):
@@ -331,18 +345,19 @@ class VehicleDynamicsAiding:
         vel_dot_b = imu.specific_force_b - np.cross(omega_r, vel_b) + gravity_b  # accelerometer-derived v̂̇_r
         z = np.concatenate([omega_r - self.omega_b, self._f_v - vel_dot_b], axis=1)
 
-        a_vv_w = jac["vv"] + so3.skew(omega_r)
+        j_vv, j_vr, j_vw = jac["vel"][:, :3], jac["att"][:, :3], jac["omega"][:, :3]  # f_v's rows
+        a_vv_w = j_vv + so3.skew(omega_r)
         skew_vel_b = so3.skew(vel_b)
         eye = np.broadcast_to(np.eye(3), (n, 3, 3))
         zeros = np.zeros((n, 3, 3))
         H = {
             "vel": np.concatenate([zeros, a_vv_w @ mat_be], axis=1),
             "att": np.concatenate(
-                [zeros, a_vv_w @ mat_be @ so3.skew(vel_rel_e) + jac["vR"] - mat_be @ so3.skew(self.gravity_e)], axis=1
+                [zeros, a_vv_w @ mat_be @ so3.skew(vel_rel_e) + j_vr - mat_be @ so3.skew(self.gravity_e)], axis=1
             ),
             "bias_acc": np.concatenate([zeros, eye], axis=1),
             "bias_gyro": np.concatenate([-eye, skew_vel_b], axis=1),
-            "omega": np.concatenate([-eye, jac["vw"]], axis=1),
+            "omega": np.concatenate([-eye, j_vw], axis=1),
         }
         if self.estimate_current:
             H["current"] = np.concatenate([np.zeros((n, 3, 2)), -a_vv_w @ mat_be @ _E_HORIZONTAL], axis=1)
@@ -385,12 +400,12 @@ class VehicleDynamicsAiding:
         m_vel, m_att = (cross["vel"], cross["att"]) if cross else (_NO_CROSS, _NO_CROSS)
         model_var = self.settle_accel_var if ctx.time_s < self.settle_s else self.accel_model_var
         f64 = np.ascontiguousarray
-        # (The Jacobian blocks as they are: float64 views into the plant's one array, not contiguous; the kernel reads
-        # them strided instead of three copies per step.)
+        # (The Jacobians as they are: float64 views into the plant's one array, not contiguous; the kernel reads
+        # their f_v rows strided instead of three copies per step.)
         finite = self._residual_kernel(
             f64(nav.mat_eb, float), f64(nav.vel_e, float), self.current_e, f64(imu.omega_b, float),
             f64(imu.specific_force_b, float), self.gravity_e, f64(self.omega_b, float), f64(self._f_v, float),
-            np.asarray(jac["vv"], float), np.asarray(jac["vR"], float), np.asarray(jac["vw"], float), self.q_acc,
+            np.asarray(jac["vel"], float), np.asarray(jac["att"], float), np.asarray(jac["omega"], float), self.q_acc,
             self.q_gyro, self.dt, model_var, self.cross_covariance, z, H["vel"], H["att"], H["bias_acc"],
             H["bias_gyro"], H["omega"], R, m_vel, m_att)
         # (The kernel tells whether z is all finite, the common step: no reduction here, ~4 µs of a step at a few
