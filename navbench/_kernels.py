@@ -1,8 +1,8 @@
 """Compiled helpers of the core's hot path (optional: numba; each has its numpy form beside its caller).
 
 :func:`all_finite` tells whether an array holds no NaN or inf: what an aiding source's residual asks at every sample.
-In numpy it is a reduction (``math.isfinite(a.sum())``, ~1.5 µs alone at a few runs and ~4 µs among the filter
-loop's other calls, where the ufunc machinery's code no longer sits in the caches); compiled, one small call.
+In numpy it is a reduction (``math.isfinite(a.sum())``, ~1.5 µs alone at a few runs, more among the filter loop's
+other calls, where the ufunc machinery's code has left the caches); compiled, one small call.
 """
 
 from __future__ import annotations

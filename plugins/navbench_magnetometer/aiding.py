@@ -55,11 +55,12 @@ class MagnetometerAiding(SampledAidingSource):
     def measurement(self, ctx: StepContext, values: Mapping[str, np.ndarray]) -> tuple:
         """``z = R̂ m_b − m_e`` (N, 3) nT, ``H`` {"att": −[m_e×]}, ``R = σ² I`` nT²."""
         mat_eb, mag_b = ctx.nav.mat_eb, values["mag_b"]
-        n = mag_b.shape[0]
-        if (self._kernel is not None and mag_b.dtype is _F64 and mat_eb.dtype is _F64 and mag_b.shape == (n, 3)
-                and mat_eb.shape == (n, 3, 3)):  # (the kernel does not check bounds)
-            z = np.empty((n, 3))
-            self._kernel(mat_eb, mag_b, TESLA_TO_NT, self.field_e_nt, z)  # the numpy lines' bits, one call
+        if (self._kernel is not None and type(mag_b) is np.ndarray and type(mat_eb) is np.ndarray
+                and mag_b.dtype is _F64 and mat_eb.dtype is _F64 and mag_b.ndim == 2 and mag_b.shape[1] == 3
+                and mat_eb.shape == (mag_b.shape[0], 3, 3)):  # (the kernel does not check bounds)
+            z = np.empty((mag_b.shape[0], 3))
+            # The numpy line below in one call: einsum's bits on AVX2 machines (the kernel's summation order).
+            self._kernel(mat_eb, mag_b, TESLA_TO_NT, self.field_e_nt, z)
         else:
             z = np.einsum("nij,nj->ni", mat_eb, mag_b * TESLA_TO_NT) - self.field_e_nt
         return z, {"att": self.H_att}, self.R

@@ -185,7 +185,7 @@ class VehicleDynamicsAiding:
         #: variant always takes the numpy path).
         self._residual_kernel = _compiled("residual") if backend != "numpy" else None
         self._omega_rows_kernel = _compiled("omega_rows") if backend != "numpy" else None
-        self._to_body_kernel = _compiled("relative_to_body") if backend != "numpy" else None
+        self._relative_to_body_kernel = _compiled("relative_to_body") if backend != "numpy" else None
         self._correct_kernel = _compiled("correct_point") if backend != "numpy" else None
         if backend == "numba" and self._residual_kernel is None:
             raise ConfigError("aiding.vehicle_dynamics.backend = 'numba': numba does not import here; use 'numpy'")
@@ -257,10 +257,10 @@ class VehicleDynamicsAiding:
     def _vel_rel_b(self, nav: NavState, vel_rel_e: np.ndarray | None = None) -> np.ndarray:
         """``v̂_r = R̂ᵀ(v̂_e − E ĉ)`` (N, 3): the water-relative body velocity the model sees (v̂_b without current);
         ``vel_rel_e``: ``v̂_e − E ĉ`` when the caller has it."""
-        if (vel_rel_e is None and self._to_body_kernel is not None and nav.mat_eb.dtype is _F64
+        if (vel_rel_e is None and self._relative_to_body_kernel is not None and nav.mat_eb.dtype is _F64
                 and nav.vel_e.dtype is _F64):
             out = np.empty((nav.mat_eb.shape[0], 3))
-            self._to_body_kernel(nav.mat_eb, nav.vel_e, self.current_e, out)  # einsum's bits, one call
+            self._relative_to_body_kernel(nav.mat_eb, nav.vel_e, self.current_e, out)  # einsum's bits, one call
             return out
         rel = nav.vel_e - self.current_e if vel_rel_e is None else vel_rel_e
         return np.einsum("nji,nj->ni", nav.mat_eb, rel)
