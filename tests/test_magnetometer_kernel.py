@@ -24,8 +24,8 @@ def _inputs(n: int, seed: int):
 @pytest.mark.parametrize("n", [1, 7, 150])
 def test_the_kernel_sums_in_its_documented_order_bit_for_bit(n):
     """``((p₀ + p₂) + p₁) − m_e`` with ``p_j = R̂_ij (m_b,j 10⁹)``, exactly (an independent numpy formula of the
-    order the kernel promises on every machine), and to rounding against numpy's einsum, whose order is the
-    machine's (the same order on AVX2: the kernel kept the reproduction's bits there)."""
+    order the kernel promises on every machine), and to rounding against numpy's einsum, whose order is its SIMD
+    loops' choice (on the development machine the same order: the kernel kept the reproduction's bits there)."""
     from navbench_magnetometer._kernels import residual
 
     mat, mag_b, field = _inputs(n, n)

@@ -3,10 +3,11 @@
 One call for ``z = R̂ (m_b · 10⁹) − m_e`` over the runs, where the numpy form is a multiply, an ``einsum`` and a
 subtraction, each a generic numpy call (at a few runs, inside the filter loop, the einsum alone cost ~8 µs a step).
 
-Summation order: ``(p₀ + p₂) + p₁`` with ``p_j = R̂_ij (m_b,j · 10⁹)``, the order in which numpy's einsum sums this
-contraction on AVX2 machines (checked bit for bit by ``tests/test_magnetometer_kernel.py`` against the explicit
-formula, and to rounding against einsum, whose order depends on the machine's SIMD width). A run's bits never
-depend on its batch.
+Summation order: ``(p₀ + p₂) + p₁`` with ``p_j = R̂_ij (m_b,j · 10⁹)``, the order in which numpy's einsum summed this
+contraction on the development machine (AMD EPYC, AVX2; found against the three possible orders). The test
+(``tests/test_magnetometer_kernel.py``) holds the kernel to that explicit formula bit for bit and to einsum only to
+rounding: einsum's order is its SIMD loops' choice, which navbench does not control and has not checked on other
+CPUs. The kernel's order is the same on every machine. A run's bits never depend on its batch.
 """
 
 from __future__ import annotations

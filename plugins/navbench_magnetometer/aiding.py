@@ -24,8 +24,8 @@ _F64 = np.dtype(np.float64)
 
 
 def _compiled_residual():
-    """:func:`navbench_magnetometer._kernels.residual`, or None without numba (then einsum: the same bits on AVX2
-    machines, to rounding elsewhere; the kernel's docstring)."""
+    """:func:`navbench_magnetometer._kernels.residual`, or None without numba (then einsum: the same bits on the
+    development machine, to rounding wherever einsum sums in another order; the kernel's docstring)."""
     try:
         from navbench_magnetometer._kernels import residual
     except ImportError:
@@ -59,7 +59,7 @@ class MagnetometerAiding(SampledAidingSource):
                 and mag_b.dtype is _F64 and mat_eb.dtype is _F64 and mag_b.ndim == 2 and mag_b.shape[1] == 3
                 and mat_eb.shape == (mag_b.shape[0], 3, 3)):  # (the kernel does not check bounds)
             z = np.empty((mag_b.shape[0], 3))
-            # The numpy line below in one call: einsum's bits on AVX2 machines (the kernel's summation order).
+            # The numpy line below in one call, in the order einsum summed it here (the kernel's docstring).
             self._kernel(mat_eb, mag_b, TESLA_TO_NT, self.field_e_nt, z)
         else:
             z = np.einsum("nij,nj->ni", mat_eb, mag_b * TESLA_TO_NT) - self.field_e_nt

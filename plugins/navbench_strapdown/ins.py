@@ -471,10 +471,9 @@ class StrapdownINS:
         empty, shape = np.empty, (n_runs, 3)  # (four calls: a generator of them cost 60 % more)
         pos, vel, omega, force, mat = empty(shape), empty(shape), empty(shape), empty(shape), empty((n_runs, 3, 3))
         f64 = np.ascontiguousarray
-        # (The increments as they are: the loop hands a step's slice of the whole record, not contiguous at N > 1;
-        # the kernel reads it strided instead of two copies per step.)
-        self._kernel(np.asarray(dtheta_b), np.asarray(dvel_b), f64(nav.bias_gyro_b, float),
-                     f64(nav.bias_acc_b, float),
+        # (The increments as they are, float arrays since propagate: the loop hands a step's slice of the whole
+        # record, not contiguous at N > 1; the kernel reads it strided instead of two copies per step.)
+        self._kernel(dtheta_b, dvel_b, f64(nav.bias_gyro_b, float), f64(nav.bias_acc_b, float),
                      f64(nav.pos_e, float), f64(nav.vel_e, float), f64(nav.mat_eb, float), cyc.coning, cyc.sculling,
                      cyc.position, cyc.s_weights, self.dt_high, self.dt, self.gravity_e, self.exact_rotation,
                      _SERIES_THETA_SQ, pos, vel, mat, omega, force)
